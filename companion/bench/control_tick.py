@@ -1,0 +1,164 @@
+"""Benchmark 1: one tick of the control core, `AgentController.step`, for one agent.
+
+What flight calls every control period. Inputs are precomputed (so only the step is timed)
+and realistic: the agent's formation centre circles 0.3 m around (2, 0) at 3 cm per tick, so
+its own sample memory keeps refilling (min sample spacing), its neighbours sit at their
+formation slots with the signal they would share, and with "3 obstacles" three fixed point
+obstacles stay inside kappa the whole time, so the mode table holds three entries and the
+barrier terms are live. Gains are thesis test 1's (configs/scenarios/paper-test1.yaml, Table
+2), memory 5. Timed per call with perf_counter_ns; quoted as median and p99 over the calls.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from companion.bench.results import BenchmarkResult, Target
+from companion.bench.timing import profile_top, time_each
+
+SCENARIO = "configs/scenarios/paper-test1.yaml"
+TARGET_POSITION = np.array([6.0, 0.0])
+CENTRE = np.array([2.0, 0.0])
+# fixed obstacles within kappa (1.5 m) of slot 0 along its whole circling path
+OBSTACLES_3 = np.array([[3.3, 0.0], [2.9, 1.0], [2.8, -1.1]])
+SWARM_SIZES = (3, 6, 12, 24, 48)
+TARGET_MEDIAN_US = 50.0
+
+TARGETS = [
+    Target("control tick, 6 agents, 3 obstacles, algorithm 1", "control_tick.alg1.obstacles3.agents6",
+           "median", "<=", TARGET_MEDIAN_US),
+    Target("control tick, 6 agents, 3 obstacles, algorithm 2", "control_tick.alg2.obstacles3.agents6",
+           "median", "<=", TARGET_MEDIAN_US),
+]
+
+
+def control_params(repo, algorithm: int):
+    """Test 1's gains (Table 2) with memory 5, from the scenario file when it exists."""
+    from companion.control import ControlParams
+
+    path = repo / SCENARIO
+    if path.exists():
+        from companion.scenario import load_scenario
+
+        params = load_scenario(str(path)).control_params(algorithm=algorithm)
+    else:
+        params = ControlParams(algorithm=algorithm)
+    return dataclasses.replace(params, memory=5)
+
+
+def signal_value(positions: np.ndarray) -> np.ndarray:
+    """J = -(r - r*)^T (r - r*), eq [4] with P = I (test 1)."""
+    d = positions - TARGET_POSITION
+    return -np.einsum("...i,...i->...", d, d)
+
+
+@dataclasses.dataclass(frozen=True)
+class TickInputs:
+    t: float
+    position: np.ndarray
+    signal: float
+    neighbours: object  # NeighbourObs
+    obstacle_positions: np.ndarray
+    obstacle_ids: np.ndarray
+
+
+def make_inputs(n_agents: int, n_obstacles: int, ticks: int, dt: float = 0.05) -> tuple[np.ndarray, list[TickInputs]]:
+    """Formation offsets and `ticks` precomputed step inputs for the agent in slot 0."""
+    from companion.control import NeighbourObs, formation_offsets
+
+    radius = max(0.5, 0.5 * n_agents / 6.0)  # keep neighbours about as far apart as in test 1
+    offsets = np.asarray(formation_offsets("circle", n_agents, radius), dtype=float)
+    obstacles = OBSTACLES_3[:n_obstacles] if n_obstacles else np.zeros((0, 2))
+    obstacle_ids = np.arange(len(obstacles), dtype=int)
+    slots = np.arange(1, n_agents, dtype=int)
+    out = []
+    step_angle = 0.03 / 0.3  # 3 cm of arc per tick on a 0.3 m circle
+    for k in range(ticks):
+        a = k * step_angle
+        centre = CENTRE + 0.3 * np.array([math.cos(a), math.sin(a)])
+        positions = centre + offsets - offsets[0] + np.array([0.5, 0.0])  # slot 0 near (2.5, 0)
+        signals = signal_value(positions)
+        out.append(TickInputs(
+            t=k * dt,
+            position=positions[0].copy(),
+            signal=float(signals[0]),
+            neighbours=NeighbourObs(positions=positions[1:].copy(), signal=signals[1:].copy(), slots=slots),
+            obstacle_positions=obstacles.copy(),
+            obstacle_ids=obstacle_ids,
+        ))
+    return offsets, out
+
+
+def time_ticks(repo, algorithm: int, n_agents: int, n_obstacles: int, calls: int, warmup: int) -> list[float]:
+    from companion.control import AgentController
+
+    params = control_params(repo, algorithm)
+    offsets, inputs = make_inputs(n_agents, n_obstacles, calls + warmup)
+    ctrl = AgentController(params, offsets, 0)
+    it = iter(inputs)
+
+    def one():
+        x = next(it)
+        cmd = ctrl.step(x.t, x.position, x.signal, x.neighbours, x.obstacle_positions, x.obstacle_ids)
+        return cmd
+
+    samples = time_each(one, calls, warmup)
+    # guard: the command must be what flight would send (finite); a benchmark of a broken step is void
+    x = inputs[-1]
+    v = np.asarray(ctrl.step(x.t + 0.05, x.position, x.signal, x.neighbours, x.obstacle_positions,
+                             x.obstacle_ids).velocity, dtype=float)
+    if not np.all(np.isfinite(v)):
+        raise RuntimeError(f"AgentController.step returned a non-finite velocity {v}")
+    return samples
+
+
+def profile_ticks(repo, algorithm: int, n_agents: int, n_obstacles: int, calls: int) -> list[str]:
+    from companion.control import AgentController
+
+    params = control_params(repo, algorithm)
+    offsets, inputs = make_inputs(n_agents, n_obstacles, calls)
+    ctrl = AgentController(params, offsets, 0)
+
+    def loop():
+        for x in inputs:
+            ctrl.step(x.t, x.position, x.signal, x.neighbours, x.obstacle_positions, x.obstacle_ids)
+
+    return profile_top(loop, top=15)
+
+
+def run(ctx) -> BenchmarkResult:
+    import companion.control  # noqa: F401 - ImportError here means "not landed": skipped
+
+    calls, warmup = (60, 10) if ctx.quick else (3000, 200)
+    growth_calls = 40 if ctx.quick else 1500
+    result = BenchmarkResult("control_tick", targets=list(TARGETS))
+    result.facts = {"scenario": SCENARIO, "memory": 5, "calls": calls, "warmup": warmup,
+                    "growth_calls": growth_calls, "growth_obstacles": 3, "agent_slot": 0,
+                    "unit_note": "wall time of one AgentController.step call"}
+    for algorithm in (1, 2):
+        for n_obstacles in (0, 3):
+            key = f"control_tick.alg{algorithm}.obstacles{n_obstacles}.agents6"
+            ctx.say(f"  {key}")
+            samples = time_ticks(ctx.repo, algorithm, 6, n_obstacles, calls, warmup)
+            result.add(key, "us", samples, f"one step, 6 agents (5 neighbours), memory 5, "
+                       f"{n_obstacles} obstacles in view, algorithm {algorithm}")
+            result.info.append((f"control tick p99, 6 agents, {n_obstacles} obst., alg {algorithm}", key, "p99"))
+            if n_obstacles == 0:
+                result.info.append((f"control tick, 6 agents, 0 obstacles, alg {algorithm}", key, "median"))
+    for algorithm in (1, 2):
+        for n in SWARM_SIZES:
+            key = f"control_tick.growth.alg{algorithm}.agents{n}"
+            samples = time_ticks(ctx.repo, algorithm, n, 3, growth_calls, warmup)
+            result.add(key, "us", samples, f"one step, {n} agents ({n - 1} neighbours), 3 obstacles, "
+                       f"algorithm {algorithm}")
+            result.info.append((f"control tick, {n} agents, 3 obst., alg {algorithm}", key, "median"))
+    if ctx.profile and not ctx.quick:
+        worst = [o for o in result.outcomes() if o.met is False]
+        for o in worst:
+            algorithm = 1 if ".alg1." in o.measurement else 2
+            result.profile.append(f"== profile of {o.measurement} (1000 calls) ==")
+            result.profile.extend(profile_ticks(ctx.repo, algorithm, 6, 3, 1000))
+    return result

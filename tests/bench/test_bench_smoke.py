@@ -1,0 +1,120 @@
+"""Smoke test of the benchmark suite: it runs end to end and writes well-formed results.
+
+No timing assertions (these are benchmarks, the machine is shared): only that the suite runs,
+that the JSON has the documented shape, that every number is finite and carries a unit, and
+that the README table is rendered from it. `--quick` keeps the run to seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from companion.bench.readme import END, START, render_table, rewrite_readme
+from companion.bench.results import BenchmarkResult, Measurement, Target, judge
+
+REPO = Path(__file__).resolve().parents[2]
+STATS = ("median", "mean", "min", "max", "p5", "p25", "p50", "p75", "p90", "p99")
+
+
+def _check_numbers_finite(obj, where="results"):
+    if isinstance(obj, float):
+        assert math.isfinite(obj), f"{where} is not finite"
+    elif isinstance(obj, dict):
+        for k, v in obj.items():
+            _check_numbers_finite(v, f"{where}.{k}")
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            _check_numbers_finite(v, f"{where}[{i}]")
+
+
+@pytest.fixture(scope="module")
+def quick_results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "results.json"
+    readme = out.parent / "README.md"
+    readme.write_text(f"# x\n\nbefore\n{START}\nold table\n{END}\nafter\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion", "bench", "--quick", "--no-profile", "--quiet",
+         "--output", str(out), "--readme", str(readme),
+         "--only", "control_tick", "batched_sim", "mesh_traffic"],
+        capture_output=True, text=True, timeout=120, cwd=REPO,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(out.read_text()), readme.read_text()
+
+
+def test_quick_run_writes_documented_shape(quick_results):
+    results, _ = quick_results
+    assert results["schema"] == 1 and results["quick"] is True
+    machine = results["machine"]
+    for key in ("cpu_model", "cores", "python", "numpy", "date_utc"):
+        assert machine[key], key
+    assert set(results["benchmarks"]) == {"control_tick", "batched_sim", "mesh_traffic"}
+    for name, bench in results["benchmarks"].items():
+        assert bench["status"] in ("ok", "skipped"), (name, bench["reason"], bench.get("notes"))
+        if bench["status"] == "skipped":
+            assert bench["reason"], f"{name} skipped without a reason"
+        for key, m in bench["measurements"].items():
+            assert m["unit"], f"{key} has no unit"
+            assert m["n"] >= 1
+            for stat in STATS:
+                assert isinstance(m[stat], float), f"{key}.{stat} missing or not a number"
+            assert m["min"] <= m["median"] <= m["max"]
+        for t in bench["targets"]:
+            assert t["op"] in ("<=", ">=") and t["verdict"]
+            if t["measured"] is not None:
+                assert t["met"] in (True, False)
+    _check_numbers_finite(results)
+
+
+def test_measured_benchmarks_have_numbers(quick_results):
+    results, _ = quick_results
+    for name, bench in results["benchmarks"].items():
+        if bench["status"] == "ok":
+            assert bench["measurements"], f"{name} ran but measured nothing"
+
+
+def test_readme_block_rewritten_and_nothing_else(quick_results):
+    results, readme = quick_results
+    assert readme.startswith("# x\n\nbefore\n" + START + "\n")
+    assert readme.endswith(END + "\nafter\n")
+    assert "old table" not in readme
+    assert "| Benchmark | Measured | Target | Result |" in readme
+    assert render_table(results).strip() in readme
+
+
+def test_judge_says_by_how_much_a_target_is_missed():
+    m = Measurement.of("tick", "us", [60.0, 62.0, 58.0])
+    missed = judge(Target("tick", "tick", "median", "<=", 50.0), {"tick": m})
+    assert missed.met is False and missed.measured == 60.0
+    assert missed.verdict.startswith("missed by 10.0 us (20 %)")
+    met = judge(Target("rate", "tick", "median", ">=", 30.0), {"tick": m})
+    assert met.met is True and "2x" in met.verdict
+    absent = judge(Target("x", "nope", "median", "<=", 1.0), {}, "piece not landed")
+    assert absent.met is None and "piece not landed" in absent.verdict
+
+
+def test_percentiles_are_over_the_samples():
+    m = Measurement.of("x", "ms", range(1, 101))
+    assert m.stat("median") == 50.5
+    assert m.stat("p99") == pytest.approx(99.01)
+    assert m.to_json()["p90"] == pytest.approx(90.1)
+
+
+def test_rewrite_readme_without_markers_leaves_file_alone(tmp_path):
+    p = tmp_path / "README.md"
+    p.write_text("no markers here\n")
+    assert rewrite_readme(p, "table") is False
+    assert p.read_text() == "no markers here\n"
+
+
+def test_skipped_benchmark_still_lists_its_targets():
+    r = BenchmarkResult("x", "skipped", "piece not landed", targets=[Target("t", "k", "median", "<=", 1.0)])
+    out = r.to_json()
+    assert out["targets"][0]["met"] is None
+    assert "piece not landed" in out["targets"][0]["verdict"]
