@@ -6,7 +6,7 @@ from companion.bench.results import BenchmarkResult, NotReady, Target
 
 TARGETS = [
     Target("batched sim, test 1 (6 agents, 60 s, dt 0.02): trials/s", "batched_sim.trials_per_s",
-           "median", ">=", 100.0),
+           "median", ">=", 100.0, "trials/s"),
 ]
 
 

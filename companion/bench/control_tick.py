@@ -29,9 +29,9 @@ TARGET_MEDIAN_US = 50.0
 
 TARGETS = [
     Target("control tick, 6 agents, 3 obstacles, algorithm 1", "control_tick.alg1.obstacles3.agents6",
-           "median", "<=", TARGET_MEDIAN_US),
+           "median", "<=", TARGET_MEDIAN_US, "us"),
     Target("control tick, 6 agents, 3 obstacles, algorithm 2", "control_tick.alg2.obstacles3.agents6",
-           "median", "<=", TARGET_MEDIAN_US),
+           "median", "<=", TARGET_MEDIAN_US, "us"),
 ]
 
 

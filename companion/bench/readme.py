@@ -36,7 +36,7 @@ def render_table(results: dict[str, Any]) -> str:
             measured = format_value(t.get("measured"), t.get("unit", ""))
             if t.get("measured") is not None and t.get("statistic") not in ("median", "value"):
                 measured = f"{measured} ({t['statistic']})"
-            threshold = format_value(t["threshold"], t.get("unit", "")) if t.get("unit") else str(t["threshold"])
+            threshold = format_value(t["threshold"], t.get("unit", ""))
             lines.append(f"| {_cell(t['label'])} | {measured} | {t['op']} {threshold} | {_cell(t['verdict'])} |")
         for row in bench.get("info_rows", []):
             lines.append(f"| {_cell(row['label'])} | {_cell(row['measured'])} | (no target) | |")

@@ -84,6 +84,7 @@ class Target:
     statistic: str
     op: Literal["<=", ">="]
     threshold: float
+    unit: str  # of the threshold; must be the measurement's unit
 
 
 @dataclass
@@ -107,7 +108,9 @@ def judge(target: Target, measurements: dict[str, Measurement], why_missing: str
     if m is None:
         reason = why_missing or f"no measurement {target.measurement!r}"
         return TargetOutcome(target.label, target.measurement, target.statistic, target.op,
-                             target.threshold, "", None, None, f"not measured: {reason}")
+                             target.threshold, target.unit, None, None, f"not measured: {reason}")
+    if m.unit != target.unit:
+        raise ValueError(f"target {target.label!r} is in {target.unit!r} but {m.key} is in {m.unit!r}")
     value = m.stat(target.statistic)
     if not math.isfinite(value):
         return TargetOutcome(target.label, target.measurement, target.statistic, target.op,

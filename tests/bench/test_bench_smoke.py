@@ -90,12 +90,12 @@ def test_readme_block_rewritten_and_nothing_else(quick_results):
 
 def test_judge_says_by_how_much_a_target_is_missed():
     m = Measurement.of("tick", "us", [60.0, 62.0, 58.0])
-    missed = judge(Target("tick", "tick", "median", "<=", 50.0), {"tick": m})
+    missed = judge(Target("tick", "tick", "median", "<=", 50.0, "us"), {"tick": m})
     assert missed.met is False and missed.measured == 60.0
     assert missed.verdict.startswith("missed by 10.0 us (20 %)")
-    met = judge(Target("rate", "tick", "median", ">=", 30.0), {"tick": m})
+    met = judge(Target("rate", "tick", "median", ">=", 30.0, "us"), {"tick": m})
     assert met.met is True and "2x" in met.verdict
-    absent = judge(Target("x", "nope", "median", "<=", 1.0), {}, "piece not landed")
+    absent = judge(Target("x", "nope", "median", "<=", 1.0, "us"), {}, "piece not landed")
     assert absent.met is None and "piece not landed" in absent.verdict
 
 
@@ -114,7 +114,7 @@ def test_rewrite_readme_without_markers_leaves_file_alone(tmp_path):
 
 
 def test_skipped_benchmark_still_lists_its_targets():
-    r = BenchmarkResult("x", "skipped", "piece not landed", targets=[Target("t", "k", "median", "<=", 1.0)])
+    r = BenchmarkResult("x", "skipped", "piece not landed", targets=[Target("t", "k", "median", "<=", 1.0, "us")])
     out = r.to_json()
     assert out["targets"][0]["met"] is None
     assert "piece not landed" in out["targets"][0]["verdict"]
