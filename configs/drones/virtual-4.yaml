@@ -1,0 +1,16 @@
+# Virtual agent 4 of the thesis' lab swarm (3.4): runs the same agent on a physical drone's Pi
+# beside the real one, flying a vehicle of the SITL stub (sitl --vehicles 2 on that Pi:
+# vehicle 0 sends MAVLink to UDP 14540 with system id 1). Pose from that vehicle's telemetry.
+agent: {id: 4, name: V4, slot: 2}
+swarm: {name: spacedrones, members: [1, 2, 4, 5]}
+scenario: ../lab/randolph26-1obstacle.yaml
+autopilot: {url: "udpin://127.0.0.1:14540", system_id: 1}
+pose: {source: autopilot}
+mesh:
+  listen: ["tcp/192.168.1.11:7448"]
+  connect: ["tcp/192.168.1.11:7447", "tcp/192.168.1.12:7447"]
+flight: {altitude_m: 1.0, mission_timeout_s: 180}
+control: {rate_hz: 20}
+failsafe: {on_sigterm: land}
+start: {barrier_timeout_s: 120, wait_for_command: true}
+records: {directory: /var/lib/companion/records}
