@@ -1,0 +1,124 @@
+"""The swarm's observed trajectories, sampled on a fixed clock from the mesh's state messages.
+
+Agents publish their own positions at their control rate, asynchronously; the metrics and
+plots of the simulator want arrays `times (T,)` and `positions (T, N, 2)` [s, m; world
+frame]. `TrackRecorder` keeps each agent's latest position (by local receive time) and
+samples all of them together every `period_s` (sample and hold). An agent that has not
+reported yet is NaN; an agent that is gone keeps its last position (where it landed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class TrackRecorder:
+    agent_ids: tuple[str, ...]
+    _latest: dict[str, tuple[float, float]] = field(default_factory=dict)
+    _times: list[float] = field(default_factory=list)
+    _rows: list[np.ndarray] = field(default_factory=list)
+
+    def update(self, agent_id: str, x: float, y: float) -> None:
+        """Latest world position [m] of one agent; non-finite values are ignored."""
+        if agent_id in self.agent_ids and math.isfinite(x) and math.isfinite(y):
+            self._latest[agent_id] = (float(x), float(y))
+
+    def latest(self) -> np.ndarray:
+        """(N, 2) latest positions, NaN rows for agents never heard from."""
+        out = np.full((len(self.agent_ids), 2), np.nan)
+        for i, a in enumerate(self.agent_ids):
+            if a in self._latest:
+                out[i] = self._latest[a]
+        return out
+
+    def sample(self, t: float) -> None:
+        """Record everyone's latest position at mission time `t` [s]."""
+        if self._times and t <= self._times[-1]:
+            return
+        self._times.append(float(t))
+        self._rows.append(self.latest())
+
+    def __len__(self) -> int:
+        return len(self._times)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """times (T,) [s], positions (T, N, 2) [m]."""
+        if not self._times:
+            return np.zeros(0), np.zeros((0, len(self.agent_ids), 2))
+        return np.asarray(self._times), np.stack(self._rows)
+
+
+def centroid_path(positions: np.ndarray, members: np.ndarray | None = None) -> np.ndarray:
+    """(T, 2) formation centroid [m]; `members` (N,) bool selects the agents counted."""
+    pos = positions if members is None else positions[:, members, :]
+    with np.errstate(invalid="ignore"):
+        return np.nanmean(pos, axis=1) if pos.shape[1] else np.full((len(pos), 2), np.nan)
+
+
+def centroid_speed(times: np.ndarray, centroid: np.ndarray, window_s: float = 1.0) -> float:
+    """Mean speed of the centroid [m/s] over the last `window_s` seconds (nan if too short)."""
+    if len(times) < 2:
+        return math.nan
+    start = int(np.searchsorted(times, times[-1] - window_s))
+    start = min(start, len(times) - 2)
+    dt = times[-1] - times[start]
+    if dt <= 0:
+        return math.nan
+    return float(np.linalg.norm(centroid[-1] - centroid[start]) / dt)
+
+
+@dataclass(frozen=True)
+class PathDistance:
+    """How far one centroid path stayed from a reference path [m].
+
+    time_max_m / time_mean_m: at equal mission times (the reference interpolated at the
+    observed times, over the time both cover); path_max_m / path_mean_m: from each observed
+    point to the nearest point of the reference polyline (shape only, ignores timing).
+    """
+
+    time_max_m: float
+    time_mean_m: float
+    path_max_m: float
+    path_mean_m: float
+    overlap_s: float
+
+
+def _point_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance (K,) from each point (K,2) to the polyline (M,2)."""
+    if len(line) == 1:
+        return np.linalg.norm(points - line[0], axis=1)
+    a = line[:-1][None, :, :]
+    b = line[1:][None, :, :]
+    p = points[:, None, :]
+    ab = b - a
+    denom = np.maximum(np.sum(ab * ab, axis=2), 1e-18)
+    s = np.clip(np.sum((p - a) * ab, axis=2) / denom, 0.0, 1.0)
+    nearest = a + s[..., None] * ab
+    return np.min(np.linalg.norm(p - nearest, axis=2), axis=1)
+
+
+def path_distance(times: np.ndarray, path: np.ndarray,
+                  ref_times: np.ndarray, ref_path: np.ndarray) -> PathDistance:
+    """Compare an observed centroid path with a reference one (both [s], (T,2) [m])."""
+    ok = np.all(np.isfinite(path), axis=1)
+    times, path = times[ok], path[ok]
+    rok = np.all(np.isfinite(ref_path), axis=1)
+    ref_times, ref_path = ref_times[rok], ref_path[rok]
+    if len(times) == 0 or len(ref_times) == 0:
+        raise ValueError("cannot compare empty paths")
+    lo, hi = max(times[0], ref_times[0]), min(times[-1], ref_times[-1])
+    inside = (times >= lo) & (times <= hi)
+    if inside.any():
+        ref_x = np.interp(times[inside], ref_times, ref_path[:, 0])
+        ref_y = np.interp(times[inside], ref_times, ref_path[:, 1])
+        d_time = np.hypot(path[inside, 0] - ref_x, path[inside, 1] - ref_y)
+        tmax, tmean = float(d_time.max()), float(d_time.mean())
+    else:
+        tmax = tmean = math.nan
+    d_path = _point_to_polyline(path, ref_path)
+    return PathDistance(tmax, tmean, float(d_path.max()), float(d_path.mean()),
+                        float(max(0.0, hi - lo)))

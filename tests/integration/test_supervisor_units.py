@@ -1,0 +1,336 @@
+"""Unit tests of the swarm launcher's own parts, with small real subprocesses (no SITL)."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import json
+import os
+import signal
+import socket
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from companion.swarm.ports import PortAllocator, allocate_swarm_ports, ephemeral_port_range
+from companion.swarm.procs import ChildExited, ProcessSupervisor, parse_ready_line
+from companion.swarm.table import AgentView, LiveDisplay, SwarmView, render_line, render_table
+from companion.swarm.trajectory import (
+    TrackRecorder, centroid_path, centroid_speed, path_distance,
+)
+
+PY = sys.executable
+
+
+# ---------------------------------------------------------------- ports
+
+def test_swarm_ports_are_distinct_free_and_below_the_ephemeral_range():
+    ports = allocate_swarm_ports(6)
+    every = ports.all()
+    assert len(every) == len(set(every)) == 6 + 6 + 4
+    assert ports.mavlink == tuple(range(ports.mavlink_base, ports.mavlink_base + 6))
+    assert max(every) < ephemeral_port_range()[0]
+    # released: each one can be bound now, TCP and UDP
+    for p in every:
+        for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+            with socket.socket(socket.AF_INET, kind) as s:
+                s.bind(("127.0.0.1", p))
+
+
+def test_allocator_never_hands_out_a_port_twice_even_after_release():
+    alloc = PortAllocator(low=40000, high=40040, seed=3)
+    first = alloc.many(10)
+    alloc.release()
+    second = alloc.many(10)
+    assert not set(first) & set(second)
+
+
+def test_allocator_skips_ports_somebody_else_holds():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        alloc = PortAllocator(low=port, high=port + 3, seed=0)
+        got = alloc.many(2)
+        alloc.release()
+    assert port not in got
+
+
+def test_allocator_reports_exhaustion_clearly():
+    alloc = PortAllocator(low=41000, high=41004, seed=1)
+    with pytest.raises(RuntimeError, match="no block of 5 free loopback ports"):
+        alloc.block(5, attempts=5)
+
+
+def test_two_allocators_at_once_never_collide():
+    a, b = PortAllocator(seed=7), PortAllocator(seed=7)  # same random sequence on purpose
+    pa = a.many(20)
+    pb = b.many(20)  # a still holds its reservations
+    a.release(), b.release()
+    assert not set(pa) & set(pb)
+
+
+# ---------------------------------------------------------------- ready line
+
+def test_ready_line_parsing():
+    ready = {"event": "ready", "vehicles": [{"index": 0, "sysid": 1, "mavlink_port": 20001,
+                                             "start": [0, 0, 0]}],
+             "natnet": None, "control_port": 20100}
+    assert parse_ready_line(json.dumps(ready)) == ready
+    assert parse_ready_line("sitl: vehicle 1 on udp 14540") is None
+    assert parse_ready_line('{"event": "tick"}') is None
+    assert parse_ready_line("{not json") is None
+    with pytest.raises(ValueError, match="no vehicle list"):
+        parse_ready_line('{"event": "ready", "vehicles": []}')
+    with pytest.raises(ValueError, match="mavlink_port"):
+        parse_ready_line('{"event": "ready", "vehicles": [{"index": 0}]}')
+
+
+# ---------------------------------------------------------------- process supervisor
+
+def _group_exists(pgid: int) -> bool:
+    """True while any non-zombie process is in process group `pgid` (from /proc).
+
+    Zombies are dead already (waiting for their new parent, init, to reap them)."""
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat", encoding="ascii", errors="replace") as f:
+                stat = f.read()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        state, pgrp = fields[0], int(fields[2])
+        if pgrp == pgid and state not in ("Z", "X"):
+            return True
+    return False
+
+
+READY_CHILD = r"""
+import json, sys, time
+print("starting up")
+print(json.dumps({"event": "ready", "vehicles": [{"index": 0, "sysid": 1,
+      "mavlink_port": 1, "start": [0, 0, 0]}], "natnet": None, "control_port": 2}))
+sys.stdout.flush()
+time.sleep(60)
+"""
+
+# A child that ignores SIGTERM and leaves a grandchild in its group.
+STUBBORN_CHILD = r"""
+import signal, subprocess, sys, time
+signal.signal(signal.SIGTERM, signal.SIG_IGN)
+subprocess.Popen([sys.executable, "-c", "import signal,time; signal.signal(signal.SIGTERM, signal.SIG_IGN); time.sleep(60)"])
+print("up", flush=True)
+time.sleep(60)
+"""
+
+
+def test_children_run_in_their_own_groups_and_ready_line_is_read(tmp_path):
+    async def main():
+        async with ProcessSupervisor(log_dir=tmp_path, grace_s=2.0) as sup:
+            child = await sup.spawn("sitl", [PY, "-c", READY_CHILD])
+            ready = await child.wait_for_line(parse_ready_line, timeout=10, what="ready line")
+            assert ready["control_port"] == 2
+            assert os.getpgid(child.pid) == child.pid != os.getpgid(0)
+            pgid = child.pid
+        assert not child.alive
+        assert child.returncode == -signal.SIGTERM
+        assert not _group_exists(pgid)
+        assert "starting up" in (tmp_path / "sitl.log").read_text()
+
+    asyncio.run(main())
+
+
+def test_stubborn_children_and_their_grandchildren_are_killed(tmp_path):
+    async def main():
+        sup = ProcessSupervisor(log_dir=tmp_path, grace_s=0.5)
+        child = await sup.spawn("stubborn", [PY, "-c", STUBBORN_CHILD])
+        await child.wait_for_line(lambda line: line == "up", timeout=10, what="'up'")
+        t0 = time.monotonic()
+        await sup.stop_all()
+        assert time.monotonic() - t0 < 5
+        assert child.returncode == -signal.SIGKILL
+        assert not _group_exists(child.pid)
+
+    asyncio.run(main())
+
+
+def test_a_child_that_dies_before_its_ready_line_is_reported_with_its_output(tmp_path):
+    async def main():
+        async with ProcessSupervisor(log_dir=tmp_path) as sup:
+            child = await sup.spawn(
+                "bad", [PY, "-c", "import sys; print('config.yaml: x: wrong'); sys.exit(2)"])
+            with pytest.raises(ChildExited, match=r"exited with code 2.*\n.*config.yaml: x: wrong"):
+                await child.wait_for_line(parse_ready_line, timeout=10, what="ready line")
+
+    asyncio.run(main())
+
+
+def test_timeout_waiting_for_a_line(tmp_path):
+    async def main():
+        async with ProcessSupervisor() as sup:
+            child = await sup.spawn("quiet", [PY, "-c", "import time; time.sleep(30)"])
+            with pytest.raises(TimeoutError, match="quiet .* printed no ready line"):
+                await child.wait_for_line(parse_ready_line, timeout=0.5, what="ready line")
+        assert not child.alive
+
+    asyncio.run(main())
+
+
+def test_an_exception_in_the_launcher_still_ends_every_child(tmp_path):
+    pgids = []
+
+    async def main():
+        async with ProcessSupervisor(grace_s=1.0) as sup:
+            for i in range(3):
+                c = await sup.spawn(f"c{i}", [PY, "-c", "import time; time.sleep(30)"])
+                pgids.append(c.pid)
+            raise RuntimeError("launcher bug")
+
+    with pytest.raises(RuntimeError, match="launcher bug"):
+        asyncio.run(main())
+    assert pgids and not any(_group_exists(p) for p in pgids)
+
+
+def test_cancellation_like_ctrl_c_still_ends_every_child():
+    pgids = []
+
+    async def flying(sup):
+        for i in range(2):
+            c = await sup.spawn(f"c{i}", [PY, "-c", "import time; time.sleep(30)"])
+            pgids.append(c.pid)
+        await asyncio.sleep(30)
+
+    async def main():
+        async with ProcessSupervisor(grace_s=1.0) as sup:
+            task = asyncio.create_task(flying(sup))
+            await asyncio.sleep(1.0)
+            task.cancel()  # what asyncio.run does to the main task on SIGINT
+            with pytest.raises(asyncio.CancelledError):
+                await task
+
+    asyncio.run(main())
+    assert len(pgids) == 2 and not any(_group_exists(p) for p in pgids)
+
+
+def test_the_launcher_itself_on_sigint_ends_its_children(tmp_path):
+    """A real Ctrl-C: SIGINT to a launcher process whose children ignore SIGINT."""
+    script = tmp_path / "launcher.py"
+    script.write_text(
+        "import asyncio, sys\n"
+        "from companion.swarm.procs import ProcessSupervisor\n"
+        "async def main():\n"
+        "    async with ProcessSupervisor(grace_s=1.0) as sup:\n"
+        "        c = await sup.spawn('child', [sys.executable, '-c', 'import time; time.sleep(60)'])\n"
+        "        print(c.pid, flush=True)\n"
+        "        await asyncio.sleep(60)\n"
+        "try:\n"
+        "    asyncio.run(main())\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted', flush=True)\n"
+    )
+    import subprocess
+    proc = subprocess.Popen([PY, str(script)], stdout=subprocess.PIPE, text=True,
+                            start_new_session=True,
+                            env={**os.environ, "PYTHONPATH": os.getcwd()})
+    try:
+        child_pid = int(proc.stdout.readline())
+        assert _group_exists(child_pid)
+        os.kill(proc.pid, signal.SIGINT)
+        out, _ = proc.communicate(timeout=15)
+        assert "interrupted" in out
+        assert not _group_exists(child_pid)
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+# ---------------------------------------------------------------- live table
+
+def _views():
+    agents = [
+        AgentView("a0", phase="offboard", modes="o1:1", distance_m=1.234, neighbours=5,
+                  loop_hz=20.0, age_s=0.05),
+        AgentView("a1", phase="landed", distance_m=None, neighbours=None, alive=False),
+    ]
+    swarm = SwarmView("flying", 12.34, 0.456, 0.02, 0.3)
+    return agents, swarm
+
+
+def test_table_rendering_aligns_columns_and_marks_gone_agents():
+    agents, swarm = _views()
+    lines = render_table(agents, swarm)
+    assert lines[0].startswith("flying") and "t=  12.3 s" in lines[0]
+    assert "centroid error 0.46 m (tolerance 0.30)" in lines[0]
+    header, r0, r1 = lines[1], lines[2], lines[3]
+    assert header.split()[:2] == ["agent", "phase"]
+    assert r0.split() == ["a0", "offboard", "o1:1", "1.23", "5", "20.0", "0.1"]
+    assert r1.startswith("a1 (gone)") and r1.split()[2:] == ["landed", "-", "-", "-", "-", "-"]
+    # columns line up: 'phase' starts where each row's phase starts
+    col = header.index("phase")
+    assert r0[col:].startswith("offboard") and r1[col:].startswith("landed")
+
+
+def test_plain_line_for_non_tty():
+    agents, swarm = _views()
+    line = render_line(agents, swarm)
+    assert line.startswith("[swarm] flying t=12.3s err=0.46m")
+    assert "a0:offboard/d=1.23/n=5/20Hz" in line and "a1:gone/" in line
+
+
+def test_live_display_redraws_in_place_on_tty_and_throttles_plain_lines():
+    agents, swarm = _views()
+    tty = io.StringIO()
+    d = LiveDisplay(tty, tty=True)
+    d.update(0.0, agents, swarm)
+    d.update(0.1, agents, swarm)
+    out = tty.getvalue()
+    assert out.count("\x1b[4F") == 1  # second draw moves up over the 4 lines of the first
+    plain = io.StringIO()
+    d = LiveDisplay(plain, tty=False, line_period_s=2.0)
+    for t in (0.0, 0.5, 1.9, 2.0, 3.0):
+        d.update(t, agents, swarm)
+    assert plain.getvalue().count("\n") == 2 and "\x1b" not in plain.getvalue()
+
+
+# ---------------------------------------------------------------- trajectories
+
+def test_track_recorder_samples_and_holds():
+    rec = TrackRecorder(("a", "b"))
+    rec.update("a", 1.0, 2.0)
+    rec.sample(0.0)
+    rec.update("b", 3.0, 4.0)
+    rec.update("a", float("nan"), 0.0)  # ignored
+    rec.update("zz", 9.0, 9.0)  # not ours, ignored
+    rec.sample(0.1)
+    rec.sample(0.1)  # same time twice: once
+    times, pos = rec.arrays()
+    assert times.tolist() == [0.0, 0.1]
+    assert np.isnan(pos[0, 1]).all() and pos[0, 0].tolist() == [1.0, 2.0]
+    assert pos[1].tolist() == [[1.0, 2.0], [3.0, 4.0]]
+    c = centroid_path(pos)
+    assert c[0].tolist() == [1.0, 2.0] and c[1].tolist() == [2.0, 3.0]
+
+
+def test_centroid_speed_over_window():
+    t = np.arange(0, 3.01, 0.1)
+    c = np.stack([0.5 * t, 0 * t], axis=1)
+    assert centroid_speed(t, c, window_s=1.0) == pytest.approx(0.5)
+    assert np.isnan(centroid_speed(t[:1], c[:1]))
+
+
+def test_path_distance_against_a_shifted_and_a_delayed_copy():
+    t = np.linspace(0, 10, 101)
+    ref = np.stack([0.6 * t, 0 * t], axis=1)
+    shifted = ref + [0.0, 0.2]
+    d = path_distance(t, shifted, t, ref)
+    assert d.time_max_m == pytest.approx(0.2) and d.path_mean_m == pytest.approx(0.2)
+    delayed = np.stack([0.6 * np.clip(t - 1.0, 0, None), 0 * t], axis=1)
+    d = path_distance(t, delayed, t, ref)
+    assert d.time_max_m == pytest.approx(0.6)  # one second late at 0.6 m/s
+    assert d.path_max_m == pytest.approx(0.0, abs=1e-12)  # but on the same line
+    assert d.overlap_s == pytest.approx(10.0)
