@@ -334,3 +334,65 @@ def test_path_distance_against_a_shifted_and_a_delayed_copy():
     assert d.time_max_m == pytest.approx(0.6)  # one second late at 0.6 m/s
     assert d.path_max_m == pytest.approx(0.0, abs=1e-12)  # but on the same line
     assert d.overlap_s == pytest.approx(10.0)
+
+
+# ---------------------------------------------------------------- generated drone configs
+
+from pathlib import Path  # noqa: E402
+
+from companion.errors import ConfigError  # noqa: E402
+from companion.scenario import load_scenario  # noqa: E402
+from companion.swarm.configs import (  # noqa: E402
+    resize_scenario, validate_drone_config, write_drone_configs,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+TEST1 = REPO / "configs" / "scenarios" / "paper-test1.yaml"
+NATNET = {"command_port": 21510, "data_port": 21511, "multicast_group": None,
+          "rigid_body_ids": [1, 2, 3, 4, 5, 6], "up_axis": "y"}
+
+
+def test_generated_configs_validate_and_wire_a_complete_mesh(tmp_path):
+    sc = load_scenario(TEST1)
+    ports = allocate_swarm_ports(sc.agents.count)
+    plans = write_drone_configs(
+        scenario=sc, scenario_path=TEST1, ports=ports, run_dir=tmp_path, swarm_name="t1",
+        mocap_agents=2, natnet=NATNET, mission_timeout_s=90.0)
+    cfgs = [validate_drone_config(p.config_path, sc) for p in plans]
+    assert [c.agent_id for c in cfgs] == [1, 2, 3, 4, 5, 6]
+    assert [c.slot for c in cfgs] == [0, 1, 2, 3, 4, 5]
+    assert [c.pose_source for c in cfgs] == ["mocap"] * 2 + ["autopilot"] * 4
+    assert cfgs[0].mocap.rigid_body_id == 1 and cfgs[1].mocap.command_port == 21510
+    assert [c.autopilot_url for c in cfgs] == [
+        f"udpin://127.0.0.1:{ports.mavlink_base + i}" for i in range(6)]
+    assert len({c.altitude_m for c in cfgs}) == 6  # altitude separation
+    # every pair of agents is linked by one side's connect to the other's listen
+    listen = {c.mesh.listen[0]: c.agent_id for c in cfgs}
+    links = {frozenset((c.agent_id, listen[e])) for c in cfgs for e in c.mesh.connect}
+    assert len(links) == 6 * 5 // 2
+    assert all(c.mission_timeout_s == 90.0 for c in cfgs)
+
+
+def test_a_bad_override_is_caught_by_the_drone_config_loader(tmp_path):
+    sc = load_scenario(TEST1)
+    ports = allocate_swarm_ports(sc.agents.count)
+    plans = write_drone_configs(
+        scenario=sc, scenario_path=TEST1, ports=ports, run_dir=tmp_path, swarm_name="t1",
+        mocap_agents=0, natnet=None, mission_timeout_s=None,
+        overrides={3: {"flight": {"altitude_m": -1.0}}})
+    validate_drone_config(plans[2].config_path, sc)
+    with pytest.raises(ConfigError, match=r"agent-4.yaml: flight.altitude_m: must be in"):
+        validate_drone_config(plans[3].config_path, sc)
+
+
+def test_resizing_a_circle_scenario_and_refusing_a_fixed_one(tmp_path):
+    sc = load_scenario(TEST1)
+    same, path = resize_scenario(sc, None, tmp_path)
+    assert same is sc and path == TEST1.resolve()
+    four, path4 = resize_scenario(sc, 4, tmp_path)
+    assert four.agents.count == 4 and path4.parent == tmp_path
+    assert four.signal.target == sc.signal.target and four.obstacles == sc.obstacles
+    fixed = load_scenario(REPO / "configs" / "scenarios" / "paper-test5.yaml")
+    if fixed.agents.start_groups is not None or fixed.agents.positions is not None:
+        with pytest.raises(ConfigError, match="--agents 3 works only for circle"):
+            resize_scenario(fixed, 3, tmp_path)
