@@ -371,12 +371,19 @@ class Scenario:
 
         return np.asarray([o.at for o in self.obstacles], dtype=float).reshape(-1, 2)
 
-    def control_params(self, algorithm: int | None = None):
+    def control_params(self, algorithm: int | None = None, *, agent: int | None = None):
         """The control core's :class:`companion.control.ControlParams` for this scenario.
 
-        ``algorithm`` overrides the file's (1 or 2).
+        ``algorithm`` overrides the file's (1 or 2). ``agent``: the agent index, which matters
+        only when ``safety.boundary.agents`` exempts some agents from boundary avoidance.
+        Raises :class:`ConfigError` if the control core refuses a combination.
         """
-        return _build_control_params(self, self.algorithm if algorithm is None else algorithm)
+        a = self.algorithm if algorithm is None else algorithm
+        return _build_control_params(self, a, agent)
+
+    def agent_control_params(self, algorithm: int | None = None) -> tuple:
+        """One ControlParams per agent (index order)."""
+        return tuple(self.control_params(algorithm, agent=i) for i in range(self.agents.count))
 
     def with_algorithm(self, algorithm: int) -> "Scenario":
         """The same scenario run with another algorithm (1 or 2)."""
@@ -504,7 +511,9 @@ class _Parser:
         if v in names and not isinstance(v, bool):
             return v
         listed = ", ".join(str(n) for n in names)
-        hint = _did_you_mean(v, names) if isinstance(v, str) else ""
+        close = difflib.get_close_matches(v, [str(n) for n in names], n=1, cutoff=0.6) \
+            if isinstance(v, str) else []
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise self.fail(key, f"unknown value {v!r}{hint}; choose one of: {listed}")
 
     def point(self, v: Any, key: str) -> Point:
@@ -848,33 +857,73 @@ class _Parser:
             raise self.fail("sim.duration", "shorter than two time steps")
 
 
-def _build_control_params(sc: Scenario, algorithm: int):
-    """Map the scenario's keys onto the control core's parameter dataclasses."""
+# Control-core field -> the scenario key it comes from (to name the key when the core refuses).
+_PARAM_KEYS = {
+    "alpha": "gains.alpha", "beta": "gains.beta", "memory": "memory",
+    "min_sample_spacing": "min_sample_spacing", "normalisation": "normalisation.strategy",
+    "norm_threshold": "normalisation.threshold", "kappa": "avoidance.kappa", "h": "avoidance.h",
+    "rho": "avoidance.rho", "mu": "avoidance.mu", "barrier": "avoidance.barrier",
+    "max_speed": "max_speed", "omega": "agents.omega", "goal": "agents.center",
+    "goal_gain": "agents.center_gain", "boundary_margin": "safety.boundary.radius_of_effect",
+    "boundary_gain": "safety.boundary.gain", "danger_zone": "safety.noncollision.danger_zone",
+    "boundary_safety_radius": "safety.boundary.safety_radius",
+    "safety_radius": "safety.noncollision.safety_radius",
+    "noncollision_gain": "safety.noncollision.gain", "barrier_min_distance": "avoidance.rho",
+}
+
+
+def _build_control_params(sc: Scenario, algorithm: int, agent: int | None = None):
+    """Map the scenario's keys onto the control core's parameter dataclasses.
+
+    ``agent``: index of the agent the parameters are for; only ``safety.boundary.agents`` makes
+    agents differ (None: boundary avoidance as for an agent in that list, or every agent).
+    """
     if algorithm not in ALGORITHMS:
         raise ConfigError(sc.path, "algorithm", f"must be 1 or 2, got {algorithm!r}")
     from companion.control import ControlParams, SafetyParams
 
     s = sc.safety
-    safety = SafetyParams(
-        version=s.version,
-        boundary=None if sc.boundary is None else {"x": sc.boundary.x, "y": sc.boundary.y},
-    )
-    return ControlParams(
-        algorithm=algorithm,
-        alpha=sc.gains.alpha,
-        beta=sc.gains.beta,
-        memory=sc.memory,
-        min_sample_spacing=sc.min_sample_spacing,
-        normalisation=sc.normalisation.strategy,
-        norm_threshold=sc.normalisation.threshold,
-        kappa=sc.avoidance.kappa,
-        h=sc.avoidance.h,
-        rho=sc.avoidance.rho,
-        mu=sc.avoidance.mu,
-        barrier=sc.avoidance.barrier,
-        max_speed=sc.max_speed,
-        safety=safety,
-    )
+    enabled = s.boundary.agents is None or agent is None or agent in s.boundary.agents
+    try:
+        safety = SafetyParams(
+            version=s.version,
+            boundary=None if sc.boundary is None else {"x": sc.boundary.x, "y": sc.boundary.y},
+            boundary_margin=s.boundary.radius_of_effect,
+            boundary_gain=s.boundary.gain,
+            boundary_safety_radius=s.boundary.safety_radius,
+            noncollision=s.version != 0,
+            danger_zone=s.noncollision.danger_zone,
+            safety_radius=s.noncollision.safety_radius,
+            noncollision_gain=s.noncollision.gain,
+            boundary_enabled=enabled,
+        )
+        rotating = sc.agents.formation == "rotating_circle"
+        return ControlParams(
+            algorithm=algorithm,
+            alpha=sc.gains.alpha,
+            beta=sc.gains.beta,
+            memory=sc.memory,
+            min_sample_spacing=sc.min_sample_spacing,
+            normalisation=sc.normalisation.strategy,
+            norm_threshold=sc.normalisation.threshold,
+            kappa=sc.avoidance.kappa,
+            h=sc.avoidance.h,
+            rho=sc.avoidance.rho,
+            mu=sc.avoidance.mu,
+            barrier=sc.avoidance.barrier,
+            signal_scaling=sc.avoidance.signal_scaling,
+            max_speed=sc.max_speed,
+            formation_switching="hard" if sc.gains.formation_switching else "off",
+            omega=sc.agents.omega if rotating else 0.0,
+            goal=sc.agents.center if rotating else None,
+            goal_gain=sc.agents.center_gain,
+            safety=safety,
+        )
+    except ValueError as exc:  # the core's own checks: name the scenario key
+        msg = str(exc)
+        field_name = next((f for f in sorted(_PARAM_KEYS, key=len, reverse=True)
+                           if msg.startswith(f)), None)
+        raise ConfigError(sc.path, _PARAM_KEYS.get(field_name, "<root>"), msg) from None
 
 
 def _join(prefix: str, key: str) -> str:

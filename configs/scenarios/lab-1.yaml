@@ -1,0 +1,30 @@
+# The lab, configuration 1 of Figure 28 (3.6.1.1): one obstacle between the swarm and the
+# target. Figure 29 (simulation), Figure 30 (flight), Figure 31 (centroid against time).
+# The thesis flew algorithm 1 here (target (6, -2)); flight uses algorithm 2.
+# Placement (checked by tests/scenario/test_lab_placement.py): no box within a wall's radius of
+# effect, no agent inside a repulsion region at the start or at rest around the target.
+# Checks: centroid reaches the target, no obstacle collision, nobody leaves the room, no two
+# agents closer than 0.25 m; residual speed reported.
+name: lab-1
+figure: "Figure 28 (1) / 29 / 30 / 31"
+algorithm: 2
+signal: {kind: quadratic, target: [6.0, -2.0], P: [[1, 0], [0, 1]]}
+obstacles: [[3.6, -2.0]]
+agents:
+  count: 4
+  formation: asymmetric4
+  # A0 1.0: the closest pair of shape [16] sits 0.66 A0 apart, outside the 0.5 m non-collision
+  # danger zone below (3.6.1.1: the thesis enlarged the formation and shrank the zone).
+  radius: 1.0
+  start: [1.2, -2.0]
+gains: {alpha: 0.5, beta: 2.0}
+memory: 5
+# Lab-sized boxes: h 0.3 (reach 0.42 m when rotated), repulsion reach sqrt(rho) = 0.45 m.
+avoidance: {kappa: 1.2, h: 0.3, rho: 0.2, mu: 0.8, barrier: strongly_scaled_inverse_squared}
+max_speed: 0.5
+boundary: {x: [0.1, 7.7], y: [-3.7, -0.5]}      # Table 6 (Randolph 26, version 2)
+safety:
+  version: 2
+  boundary: {radius_of_effect: 0.3, gain: 0.5, safety_radius: 0.0}    # Tables 6 and 7
+  noncollision: {danger_zone: 0.5, safety_radius: 0.0, gain: 0.6}     # Table 7, zone 0.75 -> 0.5
+sim: {dt: 0.02, duration: 60.0, trials: 20, perturbation: 0.1, seed: 1}
