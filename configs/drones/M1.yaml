@@ -3,7 +3,7 @@
 # Install on its Pi: scripts/install-service configs/drones/M1.yaml
 agent: {id: 1, name: M1, slot: 0}
 swarm: {name: spacedrones, members: [1, 2, 4, 5]}
-scenario: ../lab/randolph26-1obstacle.yaml
+scenario: ../scenarios/lab-1.yaml     # the lab (Table 6 room), one obstacle; lab-0/2/3 for the others
 autopilot: {url: "serial:///dev/ttyAMA0:921600", system_id: 1}
 pose:
   source: mocap

@@ -1,9 +1,9 @@
-# RP2: physical SpaceDrone (agent 3, formation flying of 3.3; not in the 4-agent lab swarm), Pixhawk on the Pi's UART,
+# RP2: physical SpaceDrone (agent 3; flew the formation test of 3.3 with M1 and RP1, not the 4-agent lab swarm), Pixhawk on the Pi's UART,
 # pose from OptiTrack (rigid body "RP2" in Motive, Y-up), forwarded to PX4 as vision.
 # Install on its Pi: scripts/install-service configs/drones/RP2.yaml
 agent: {id: 3, name: RP2, slot: 2}
 swarm: {name: spacedrones, members: [1, 2, 3]}
-scenario: ../lab/randolph26-1obstacle.yaml
+scenario: ../scenarios/lab-formation-flight.yaml   # 3.3: M1, RP1, RP2 on a rotating circle
 autopilot: {url: "serial:///dev/ttyAMA0:921600", system_id: 3}
 pose:
   source: mocap

@@ -3,7 +3,7 @@
 # vehicle 0 sends MAVLink to UDP 14540 with system id 1). Pose from that vehicle's telemetry.
 agent: {id: 4, name: V4, slot: 2}
 swarm: {name: spacedrones, members: [1, 2, 4, 5]}
-scenario: ../lab/randolph26-1obstacle.yaml
+scenario: ../scenarios/lab-1.yaml     # the lab (Table 6 room), one obstacle; lab-0/2/3 for the others
 autopilot: {url: "udpin://127.0.0.1:14540", system_id: 1}
 pose: {source: autopilot}
 mesh:

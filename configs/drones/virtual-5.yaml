@@ -3,7 +3,7 @@
 # vehicle 1 sends MAVLink to UDP 14541 with system id 2). Pose from that vehicle's telemetry.
 agent: {id: 5, name: V5, slot: 3}
 swarm: {name: spacedrones, members: [1, 2, 4, 5]}
-scenario: ../lab/randolph26-1obstacle.yaml
+scenario: ../scenarios/lab-1.yaml     # the lab (Table 6 room), one obstacle; lab-0/2/3 for the others
 autopilot: {url: "udpin://127.0.0.1:14541", system_id: 2}
 pose: {source: autopilot}
 mesh:

@@ -1,0 +1,260 @@
+"""The agent's failsafes as pure state machines: no clocks, no I/O, no asyncio.
+
+Each monitor takes the time ``now`` [s, monotonic] and what the agent observed, and returns a
+verdict; :class:`FailsafeSupervisor` combines them into one :class:`Decision` per control tick,
+by priority. The agent loop (``companion.app.agent``) feeds them and acts; the tests drive them
+with made-up times. What each failsafe does:
+
+- stale pose: no fresh pose for ``pose_stale_hold_s`` -> HOLD (zero velocity); for
+  ``pose_stale_land_s`` -> LAND (latched: a pose that comes back does not undo a landing).
+- autopilot link: no telemetry for ``link_lost_s`` or MAVSDK reports disconnected -> STOP
+  commanding (nothing reaches PX4 anyway; its own offboard-loss failsafe takes over) and say so.
+- offboard guard: once in offboard, a mode we did not ask for means the pilot (or PX4's own
+  failsafe) took the vehicle: stop commanding and never start offboard again (latched).
+- neighbours: a swarm with peers that sees none for ``neighbours_lost_hold_s`` -> HOLD until
+  one comes back (the gradient estimate needs them).
+- stalled loop: :class:`StallDetector` runs in the watchdog thread (companion.flight.watchdog).
+- start barrier: :class:`StartBarrier` waits for the expected members' liveliness, with a timeout.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+
+class Action(enum.IntEnum):
+    """What the agent does this tick, in increasing priority (max wins)."""
+
+    FLY = 0      # send the controller's velocity
+    HOLD = 1     # send zero velocity, stay in offboard, resume when the cause clears
+    LAND = 2     # leave offboard through PX4's LAND, then exit
+    STOP = 3     # send nothing: the autopilot is not ours (link lost, pilot took over)
+
+
+class PoseVerdict(enum.Enum):
+    OK = "ok"
+    HOLD = "hold"
+    LAND = "land"
+
+
+@dataclass
+class PoseStaleness:
+    """Stale pose -> hold, longer -> land. ``last_pose_t`` None = never had a pose."""
+
+    hold_after_s: float
+    land_after_s: float
+    _landing: bool = False
+
+    def update(self, now: float, last_pose_t: float | None) -> PoseVerdict:
+        if self._landing:
+            return PoseVerdict.LAND
+        if last_pose_t is None:
+            return PoseVerdict.HOLD
+        age = now - last_pose_t
+        if age >= self.land_after_s:
+            self._landing = True
+            return PoseVerdict.LAND
+        if age >= self.hold_after_s:
+            return PoseVerdict.HOLD
+        return PoseVerdict.OK
+
+
+@dataclass
+class LinkMonitor:
+    """Autopilot link: lost when MAVSDK says disconnected or telemetry is older than ``lost_after_s``."""
+
+    lost_after_s: float
+    lost: bool = False
+
+    def update(self, now: float, last_telemetry_t: float | None, connected: bool) -> bool:
+        """Returns True while the link is lost."""
+        silent = last_telemetry_t is None or (now - last_telemetry_t) >= self.lost_after_s
+        self.lost = (not connected) or silent
+        return self.lost
+
+
+class OffboardState(enum.Enum):
+    NOT_ENGAGED = "not_engaged"   # before offboard start
+    ENGAGED = "engaged"           # the autopilot reports OFFBOARD and we command it
+    RELEASED = "released"         # we left offboard ourselves (hold / land)
+    TAKEN_OVER = "taken_over"     # somebody else changed the mode: latched
+
+
+@dataclass
+class OffboardGuard:
+    """The pilot wins: after we engaged offboard, a mode change we did not ask for is final."""
+
+    state: OffboardState = OffboardState.NOT_ENGAGED
+    taken_over_mode: str | None = None
+
+    def engaged(self) -> None:
+        """The autopilot confirmed OFFBOARD after our start()."""
+        if self.state is not OffboardState.TAKEN_OVER:
+            self.state = OffboardState.ENGAGED
+
+    def released(self) -> None:
+        """We ourselves leave offboard (land, hold): later mode changes are expected."""
+        if self.state is OffboardState.ENGAGED:
+            self.state = OffboardState.RELEASED
+
+    def update(self, mode: str | None) -> OffboardState:
+        if self.state is OffboardState.ENGAGED and mode is not None and mode != "OFFBOARD":
+            self.state = OffboardState.TAKEN_OVER
+            self.taken_over_mode = mode
+        return self.state
+
+    def may_start_offboard(self) -> bool:
+        """Never re-enter offboard after a take-over (or after we released it)."""
+        return self.state is OffboardState.NOT_ENGAGED
+
+    def may_command(self) -> bool:
+        return self.state is OffboardState.ENGAGED
+
+
+@dataclass
+class NeighbourTimeout:
+    """No neighbour for ``hold_after_s`` -> hold, until one is back. Off for a swarm of one."""
+
+    hold_after_s: float
+    _last_seen_t: float | None = None
+
+    def update(self, now: float, neighbour_count: int, expects_peers: bool) -> bool:
+        """Returns True while the agent should hold for lack of neighbours."""
+        if not expects_peers:
+            return False
+        # The clock starts at the first tick: a swarm that never saw anyone holds too.
+        if neighbour_count > 0 or self._last_seen_t is None:
+            self._last_seen_t = now
+        return neighbour_count == 0 and (now - self._last_seen_t) >= self.hold_after_s
+
+
+@dataclass
+class StallDetector:
+    """The event loop beats at each tick; silent for ``timeout_s`` -> stalled (watchdog thread).
+
+    ``update`` returns "stall" once per stall (on the transition), "escalate" once when the
+    stall has lasted ``escalate_after_s``, "recovered" on the first beat after a stall, else None.
+    """
+
+    timeout_s: float
+    escalate_after_s: float | None = None
+    stalled: bool = False
+    escalated: bool = False
+    _beat_seen_at_stall: float | None = None
+
+    def update(self, now: float, last_beat_t: float) -> str | None:
+        age = now - last_beat_t
+        if not self.stalled:
+            if age >= self.timeout_s:
+                self.stalled = True
+                self._beat_seen_at_stall = last_beat_t
+                return "stall"
+            return None
+        if last_beat_t != self._beat_seen_at_stall:
+            self.stalled = False
+            return "recovered"
+        if self.escalate_after_s is not None and not self.escalated and age >= self.escalate_after_s:
+            self.escalated = True
+            return "escalate"
+        return None
+
+
+class BarrierVerdict(enum.Enum):
+    WAITING = "waiting"
+    PASSED = "passed"
+    TIMED_OUT = "timed_out"
+
+
+@dataclass
+class StartBarrier:
+    """Wait until every expected member is alive (mesh liveliness), at most ``timeout_s``."""
+
+    expected: frozenset[int]
+    timeout_s: float
+    started_t: float | None = None
+    verdict: BarrierVerdict = BarrierVerdict.WAITING
+
+    def missing(self, alive: set[int] | frozenset[int]) -> list[int]:
+        return sorted(self.expected - set(alive))
+
+    def update(self, now: float, alive: set[int] | frozenset[int]) -> BarrierVerdict:
+        if self.verdict is not BarrierVerdict.WAITING:
+            return self.verdict
+        if self.started_t is None:
+            self.started_t = now
+        if not self.missing(alive):
+            self.verdict = BarrierVerdict.PASSED
+        elif now - self.started_t >= self.timeout_s:
+            self.verdict = BarrierVerdict.TIMED_OUT
+        return self.verdict
+
+
+@dataclass(frozen=True)
+class TickInputs:
+    """What the supervisor looks at each tick (times in seconds, monotonic)."""
+
+    now: float
+    last_pose_t: float | None
+    last_telemetry_t: float | None
+    connected: bool
+    flight_mode: str | None
+    neighbour_count: int
+    expects_peers: bool
+    stop_requested: bool = False      # mission `stop`: hold until `start`
+    land_requested: bool = False      # mission `land`, SIGTERM with on_sigterm land, mission timeout
+    watchdog_tripped: bool = False    # the loop stalled earlier: do not trust it, land
+
+
+@dataclass(frozen=True)
+class Decision:
+    action: Action
+    reasons: tuple[str, ...] = ()
+
+
+@dataclass
+class FailsafeSupervisor:
+    """All flight-time failsafes combined; the highest-priority action wins."""
+
+    pose: PoseStaleness
+    link: LinkMonitor
+    offboard: OffboardGuard
+    neighbours: NeighbourTimeout
+    _last: Decision = field(default_factory=lambda: Decision(Action.HOLD, ("not started",)))
+
+    @classmethod
+    def from_settings(cls, fs) -> "FailsafeSupervisor":
+        """``fs``: companion.config.FailsafeSettings."""
+        return cls(
+            pose=PoseStaleness(fs.pose_stale_hold_s, fs.pose_stale_land_s),
+            link=LinkMonitor(fs.link_lost_s),
+            offboard=OffboardGuard(),
+            neighbours=NeighbourTimeout(fs.neighbours_lost_hold_s),
+        )
+
+    def step(self, x: TickInputs) -> Decision:
+        actions: list[tuple[Action, str]] = []
+        if self.link.update(x.now, x.last_telemetry_t, x.connected):
+            actions.append((Action.STOP, "autopilot link lost"))
+        state = self.offboard.update(x.flight_mode if not self.link.lost else None)
+        if state is OffboardState.TAKEN_OVER:
+            actions.append((Action.STOP, f"offboard left for {self.offboard.taken_over_mode}: the pilot has it"))
+        verdict = self.pose.update(x.now, x.last_pose_t)
+        if verdict is PoseVerdict.LAND:
+            actions.append((Action.LAND, "pose stale too long"))
+        elif verdict is PoseVerdict.HOLD:
+            actions.append((Action.HOLD, "pose stale"))
+        if x.watchdog_tripped:
+            actions.append((Action.LAND, "control loop stalled"))
+        if x.land_requested:
+            actions.append((Action.LAND, "land requested"))
+        if self.neighbours.update(x.now, x.neighbour_count, x.expects_peers):
+            actions.append((Action.HOLD, "no neighbours"))
+        if x.stop_requested:
+            actions.append((Action.HOLD, "stop requested"))
+        if not actions:
+            self._last = Decision(Action.FLY)
+        else:
+            top = max(a for a, _ in actions)
+            self._last = Decision(top, tuple(r for a, r in actions if a == top))
+        return self._last

@@ -1,0 +1,11 @@
+"""The autopilot edge: PX4 via MAVSDK 4.x, world-frame in and out.
+
+- :mod:`companion.flight.mavsdk_link`: :class:`MavsdkFlight` (connect, arm, takeoff, offboard
+  velocity, hold, land, disarm, telemetry, vision forwarding) and why a second thread may stop it.
+- :mod:`companion.flight.gate`: :class:`SetpointGate`, the locked door all setpoints pass.
+"""
+
+from companion.flight.gate import NonFiniteVelocity, SetpointGate
+from companion.flight.mavsdk_link import FlightError, MavsdkFlight, Telemetry
+
+__all__ = ["FlightError", "MavsdkFlight", "NonFiniteVelocity", "SetpointGate", "Telemetry"]

@@ -1,0 +1,314 @@
+"""The autopilot edge: PX4 through MAVSDK 4.x (``mavsdk.asyncio``), behind a small interface.
+
+Frames: everything that enters or leaves this module is in the world frame (x, y horizontal,
+z up, metres); conversion to PX4's NED happens here, through ``companion.frames`` only.
+
+Threading (read from mavsdk 4.1's binding and MAVSDK's C++ source, cpp/src/mavsdk/plugins/
+offboard/offboard_impl.cpp): ``mavsdk.asyncio``'s ``OffboardAsync.set_velocity_ned`` is
+``loop.run_in_executor(None, lambda: self._plugin.set_velocity_ned(v))``: the blocking ctypes
+plugin is *already* called from arbitrary executor threads. ctypes releases the GIL for the call
+and ``OffboardImpl::set_velocity_ned`` takes the plugin's ``std::mutex`` to store the setpoint and
+(re)arm the 20 Hz ``call_every`` re-send, then queues one message at once. So a second thread
+(our watchdog) may call the same plugin object's ``set_velocity_ned`` while the event loop is
+blocked: that is how it stops the vehicle. It must be the *same* Offboard object: a second
+plugin instance would run its own re-send timer and the two would fight. We therefore keep the
+blocking plugin (``OffboardAsync._plugin``) and send every setpoint through one
+:class:`~companion.flight.gate.SetpointGate` (a lock), so a late setpoint from a loop that
+wakes up after the watchdog fired cannot overwrite the watchdog's zero. The same C++ file
+shows the re-send trap of DESIGN.md 5: the timer keeps sending the last setpoint until the
+heartbeat shows a mode other than OFFBOARD for 3 s, whatever our loop does.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion import frames
+from companion.flight.gate import SetpointGate
+
+log = logging.getLogger("companion.flight")
+
+
+class FlightError(RuntimeError):
+    """A flight step failed (connect, arm, takeoff, offboard, land): the message says which."""
+
+
+@dataclass
+class Telemetry:
+    """Latest telemetry, each with its local receive time [s, time.monotonic()].
+
+    position / velocity: world frame [m], [m/s] (from LOCAL_POSITION_NED via companion.frames).
+    """
+
+    position: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    position_t: float | None = None
+    flight_mode: str | None = None
+    armed: bool = False
+    landed_state: str | None = None     # ON_GROUND, IN_AIR, TAKING_OFF, LANDING, UNKNOWN
+    connected: bool = False
+    last_rx_t: float | None = None      # any telemetry message
+    status_texts: list[str] = field(default_factory=list)
+
+
+class MavsdkFlight:
+    """One vehicle through MAVSDK. Coroutines must run on the agent's event loop.
+
+    Safety behaviour: :meth:`set_velocity_world` refuses non-finite values (zero is sent instead,
+    and :class:`~companion.flight.gate.NonFiniteVelocity` raised); :meth:`watchdog_zero` may be
+    called from any thread; nothing here re-enters offboard on its own.
+    """
+
+    def __init__(self, url: str, system_id: int, *, rate_hz: float = 20.0) -> None:
+        self.url = url
+        self.system_id = system_id
+        self.rate_hz = rate_hz
+        self.telemetry = Telemetry()
+        self._mavsdk = None
+        self._system = None
+        self._action = None
+        self._offboard = None
+        self._offboard_blocking = None
+        self._mocap = None
+        self._tasks: list[asyncio.Task] = []
+        self.gate = SetpointGate(self._send_ned)
+        self._yaw_deg = 0.0       # hold the heading we had when offboard began [deg, NED]
+        self._vision_sent = 0
+
+    # ------------------------------------------------------------------ connection, telemetry
+
+    async def connect(self, timeout_s: float) -> None:
+        """Open the link and wait for the autopilot with our system id (FlightError on timeout)."""
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.mocap import MocapAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        self._mavsdk = Mavsdk(config)
+        try:
+            await self._mavsdk.add_any_connection(self.url)
+        except Exception as e:
+            raise FlightError(f"cannot open autopilot connection {self.url}: {e}") from e
+        deadline = time.monotonic() + timeout_s
+        system = None
+        while time.monotonic() < deadline:
+            for s in await self._mavsdk.get_systems():
+                if await s.has_autopilot() and await s.get_system_id() == self.system_id:
+                    system = s
+                    break
+            if system is not None:
+                break
+            await asyncio.sleep(0.1)
+        if system is None:
+            raise FlightError(f"no autopilot with system id {self.system_id} on {self.url} within {timeout_s:.0f} s")
+        self._system = system
+        self._action = ActionAsync(system)
+        self._offboard = OffboardAsync(system)
+        # The blocking plugin behind OffboardAsync (see the module docstring): same object, so
+        # the loop and the watchdog share one setpoint and one re-send timer.
+        self._offboard_blocking = self._offboard._plugin
+        self._mocap = MocapAsync(system)
+        self._telemetry_plugin = TelemetryAsync(system)
+        self.telemetry.connected = await system.is_connected()
+        self.telemetry.last_rx_t = time.monotonic()
+        self._start_telemetry()
+        with contextlib.suppress(Exception):
+            await self._telemetry_plugin.set_rate_position_velocity_ned(max(self.rate_hz, 10.0))
+
+    def _start_telemetry(self) -> None:
+        t = self._telemetry_plugin
+        tel = self.telemetry
+
+        async def follow(gen, apply):
+            async for value in gen:
+                now = time.monotonic()
+                tel.last_rx_t = now
+                apply(value, now)
+
+        def on_pv(pv, now):
+            p = frames.ned_to_world([pv.position.north_m, pv.position.east_m, pv.position.down_m])
+            v = frames.ned_velocity_to_world([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
+            if np.all(np.isfinite(p)):
+                tel.position, tel.position_t = p, now
+            if np.all(np.isfinite(v)):
+                tel.velocity = v
+
+        def on_mode(mode, now):
+            tel.flight_mode = mode.name
+
+        def on_armed(armed, now):
+            tel.armed = bool(armed)
+
+        def on_landed(state, now):
+            tel.landed_state = state.name
+
+        def on_text(st, now):
+            tel.status_texts.append(f"{st.type.name}: {st.text}")
+            del tel.status_texts[:-20]
+
+        async def follow_connection():
+            async for connected in self._system.is_connected_state():
+                tel.connected = bool(connected)
+
+        self._tasks = [
+            asyncio.create_task(follow(t.subscribe_position_velocity_ned(), on_pv), name="tel-position"),
+            asyncio.create_task(follow(t.subscribe_flight_mode(), on_mode), name="tel-mode"),
+            asyncio.create_task(follow(t.subscribe_armed(), on_armed), name="tel-armed"),
+            asyncio.create_task(follow(t.subscribe_landed_state(), on_landed), name="tel-landed"),
+            asyncio.create_task(follow(t.subscribe_status_text(), on_text), name="tel-text"),
+            asyncio.create_task(follow_connection(), name="tel-connection"),
+        ]
+
+    def telemetry_tasks(self) -> list[asyncio.Task]:
+        """The telemetry followers (owned here; the agent watches them for exceptions)."""
+        return list(self._tasks)
+
+    async def wait_for_position(self, timeout_s: float) -> np.ndarray:
+        """The first local position [m, world]; FlightError if none within timeout_s."""
+        deadline = time.monotonic() + timeout_s
+        while self.telemetry.position is None:
+            if time.monotonic() > deadline:
+                raise FlightError(f"no local position from the autopilot within {timeout_s:.0f} s "
+                                  "(is the EKF running / the mocap fused?)")
+            await asyncio.sleep(0.05)
+        return self.telemetry.position.copy()
+
+    async def _wait_until(self, what: str, predicate, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() > deadline:
+                raise FlightError(f"timed out after {timeout_s:.0f} s waiting for {what} "
+                                  f"(mode {self.telemetry.flight_mode}, landed {self.telemetry.landed_state})")
+            await asyncio.sleep(0.05)
+
+    # ------------------------------------------------------------------ pre-offboard
+
+    async def arm(self, timeout_s: float = 10.0) -> None:
+        try:
+            await self._action.arm()
+        except Exception as e:
+            raise FlightError(f"arming refused: {e} (last autopilot text: {self.telemetry.status_texts[-1:]})") from e
+        await self._wait_until("armed", lambda: self.telemetry.armed, timeout_s)
+
+    async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
+        """Take off to ``altitude_m`` [m above the take-off point, world z up] and wait for it."""
+        try:
+            await self._action.set_takeoff_altitude(float(altitude_m))
+            await self._action.takeoff()
+        except Exception as e:
+            raise FlightError(f"takeoff refused: {e}") from e
+
+        def high_enough() -> bool:
+            p = self.telemetry.position
+            return p is not None and p[2] >= 0.9 * altitude_m and self.telemetry.landed_state == "IN_AIR"
+
+        await self._wait_until(f"altitude {altitude_m:.2f} m", high_enough, timeout_s)
+
+    # ------------------------------------------------------------------ offboard
+
+    def _send_ned(self, north: float, east: float, down: float) -> None:
+        from mavsdk.plugins.offboard import VelocityNedYaw
+
+        self._offboard_blocking.set_velocity_ned(VelocityNedYaw(north, east, down, self._yaw_deg))
+
+    async def start_offboard(self, timeout_s: float = 3.0) -> None:
+        """Stream a zero setpoint, ask for OFFBOARD, and wait until the heartbeat shows it.
+
+        PX4 acknowledges the mode change even when it ignores it, so only the reported mode
+        counts (DESIGN.md 6).
+        """
+        with contextlib.suppress(Exception):  # keep the current heading (no yaw spin at start)
+            yaw = float((await self._telemetry_plugin.attitude_euler()).yaw_deg)
+            if math.isfinite(yaw):
+                self._yaw_deg = yaw
+        self.gate.zero()
+        try:
+            await self._offboard.start()
+        except Exception as e:
+            raise FlightError(f"offboard start refused: {e}") from e
+        await self._wait_until("OFFBOARD mode", lambda: self.telemetry.flight_mode == "OFFBOARD", timeout_s)
+
+    def set_velocity_world(self, v_world) -> bool:
+        """Command a horizontal velocity (vx, vy) [m/s, world] holding altitude; returns whether sent."""
+        ned = frames.world_velocity_to_ned(v_world)  # raises on non-finite
+        return self.gate.command(float(ned[0]), float(ned[1]), float(ned[2]))
+
+    def hold_velocity(self) -> bool:
+        """Zero velocity in offboard (our 'hold': we keep control and can resume)."""
+        return self.gate.zero()
+
+    def watchdog_zero(self, reason: str) -> None:
+        """From any thread: zero velocity now and refuse the loop's setpoints afterwards."""
+        self.gate.trip(reason)
+
+    def stop_commanding(self) -> None:
+        """Never send another setpoint this flight (pilot took over, link lost, we left offboard)."""
+        self.gate.close()
+
+    # ------------------------------------------------------------------ leaving
+
+    async def hold_mode(self) -> None:
+        """PX4 Hold (loiter) mode: leaves offboard; the autopilot holds position by itself."""
+        self.gate.close()
+        try:
+            await self._action.hold()
+        except Exception as e:
+            raise FlightError(f"hold refused: {e}") from e
+
+    async def land(self, timeout_s: float) -> None:
+        """PX4 LAND at the current position and wait for touchdown (on ground or disarmed)."""
+        self.gate.close()
+        try:
+            await self._action.land()
+        except Exception as e:
+            raise FlightError(f"land refused: {e}") from e
+        await self._wait_until("touchdown", lambda: self.telemetry.landed_state == "ON_GROUND" or not self.telemetry.armed,
+                               timeout_s)
+
+    async def disarm(self, timeout_s: float = 5.0) -> None:
+        if not self.telemetry.armed:
+            return
+        with contextlib.suppress(Exception):  # PX4 often disarms by itself after landing
+            await self._action.disarm()
+        await self._wait_until("disarmed", lambda: not self.telemetry.armed, timeout_s)
+
+    # ------------------------------------------------------------------ mocap forwarding
+
+    def send_vision(self, position_world, q_world: frames.Quaternion, time_usec: int) -> None:
+        """Forward a mocap pose to PX4 as VISION_POSITION_ESTIMATE (MAV_FRAME_LOCAL_FRD).
+
+        The covariance is "unknown": one NaN first (MAVSDK rejects an empty one).
+        """
+        from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate
+
+        frd = frames.pose_to_vision_frd(position_world, q_world)  # raises on NaN
+        estimate = VisionPositionEstimate(
+            time_usec=int(time_usec),
+            position_body=PositionBody(*frd.position),
+            angle_body=AngleBody(frd.roll, frd.pitch, frd.yaw),
+            pose_covariance=Covariance([math.nan]),
+            reset_counter=0,
+        )
+        self._mocap._plugin.set_vision_position_estimate(estimate)
+        self._vision_sent += 1
+
+    async def close(self) -> None:
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(BaseException):
+                await task
+        self._tasks = []
+        if self._mavsdk is not None:
+            with contextlib.suppress(Exception):
+                self._mavsdk.destroy()
+            self._mavsdk = None
