@@ -45,6 +45,7 @@ class Child:
     name: str
     argv: tuple[str, ...]
     process: asyncio.subprocess.Process
+    tier: int  # stop_all ends higher tiers first (agents land before their world goes)
     log_path: Path | None
     started_at: float  # time.monotonic()
     tail: deque[str] = field(default_factory=lambda: deque(maxlen=30))
@@ -156,6 +157,7 @@ class ProcessSupervisor:
         env: Mapping[str, str] | None = None,
         cwd: Path | str | None = None,
         on_line: LineHandler | None = None,
+        tier: int = 0,
     ) -> Child:
         argv = tuple(str(a) for a in argv)
         log = None
@@ -182,7 +184,7 @@ class ProcessSupervisor:
                 log.close()
             raise
         child = Child(
-            name=name, argv=argv, process=process, log_path=log_path,
+            name=name, argv=argv, process=process, tier=tier, log_path=log_path,
             started_at=time.monotonic(), _log=log,
         )
         if on_line is not None:
@@ -244,8 +246,10 @@ class ProcessSupervisor:
                 c.tail.append("[launcher: did not exit after SIGKILL]")
 
     async def stop_all(self, grace_s: float | None = None) -> None:
-        """End every child this supervisor started, newest first."""
-        await self.stop(list(reversed(self.children)), grace_s)
+        """End every child this supervisor started: the highest tier first, each tier
+        given its own grace period (agents land on SIGTERM while their SITL still runs)."""
+        for tier in sorted({c.tier for c in self.children}, reverse=True):
+            await self.stop([c for c in self.children if c.tier == tier], grace_s)
         for c in self.children:
             if c._reader is not None:
                 try:

@@ -396,3 +396,28 @@ def test_resizing_a_circle_scenario_and_refusing_a_fixed_one(tmp_path):
     if fixed.agents.start_groups is not None or fixed.agents.positions is not None:
         with pytest.raises(ConfigError, match="--agents 3 works only for circle"):
             resize_scenario(fixed, 3, tmp_path)
+
+
+def test_higher_tiers_are_stopped_first(tmp_path):
+    """Agents (tier 1) must get their SIGTERM, and finish, while SITL (tier 0) still runs."""
+    order = []
+    code = ("import signal, sys, time\n"
+            "def bye(*_):\n"
+            "    print('term', flush=True); time.sleep(0.3); sys.exit(0)\n"
+            "signal.signal(signal.SIGTERM, bye)\n"
+            "print('up', flush=True)\n"
+            "time.sleep(30)\n")
+
+    async def main():
+        async with ProcessSupervisor(grace_s=3.0) as sup:
+            world = await sup.spawn("world", [PY, "-c", code], tier=0,
+                                    on_line=lambda l: order.append(("world", l)))
+            agent = await sup.spawn("agent", [PY, "-c", code], tier=1,
+                                    on_line=lambda l: order.append(("agent", l)))
+            for c in (world, agent):
+                await c.wait_for_line(lambda l: l == "up", timeout=10, what="up")
+        assert world.returncode == agent.returncode == 0
+
+    asyncio.run(main())
+    terms = [who for who, line in order if line == "term"]
+    assert terms == ["agent", "world"]

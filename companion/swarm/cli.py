@@ -1,0 +1,194 @@
+"""`companion swarm [SCENARIO.yaml]`: fly a virtual swarm on this machine and report like `companion sim`.
+
+Starts the SITL world and one `companion run` agent process per drone on loopback (each with
+its own MAVSDK connection and Zenoh session), waits until every agent is airborne and alive on
+the mesh, sends start, shows a live table, stops when the target is located or at the timeout,
+lands everyone, then prints the simulator's summary for the observed trajectories.
+
+Exit codes: 0 located with no collision; 1 not located, a collision, or the swarm could not be
+brought up; 2 a scenario it cannot use (the message names file, key and problem).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from companion.errors import ConfigError
+from companion.swarm.launcher import (
+    DEFAULT_SCENARIO, LaunchError, Launcher, SwarmOptions, SwarmResult,
+)
+from companion.swarm.procs import ProcessSupervisor
+from companion.swarm.table import LiveDisplay
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", nargs="?", type=Path, default=DEFAULT_SCENARIO,
+                        help="scenario YAML (default: thesis test 1, "
+                             "configs/scenarios/paper-test1.yaml, six agents)")
+    parser.add_argument("--agents", type=int, default=None, metavar="N",
+                        help="number of agents (circle formations only; default: the scenario's)")
+    parser.add_argument("--mocap-agents", type=int, default=0, metavar="K",
+                        help="the first K agents take their pose from SITL's virtual OptiTrack "
+                             "(NatNet) and forward it as vision; the rest use autopilot telemetry")
+    parser.add_argument("--timeout", type=float, default=120.0, metavar="S",
+                        help="mission time limit after start [s] (default 120)")
+    parser.add_argument("--json", action="store_true",
+                        help="print exactly one JSON object (the `companion sim` summary keys)")
+    parser.add_argument("--plot", type=Path, default=None, metavar="FILE.png",
+                        help="draw the observed trajectories and centroid (as `companion sim`)")
+    parser.add_argument("--run-dir", type=Path, default=None, metavar="DIR",
+                        help="where generated configs, logs and flight records go "
+                             "(default: a new temporary directory)")
+    parser.add_argument("--rate", type=float, default=20.0, metavar="HZ",
+                        help="agents' control rate [Hz] (default 20)")
+
+
+def summary_dict(result: SwarmResult) -> dict[str, Any]:
+    """The `companion sim --json` summary (H1's summarize) plus a `swarm` entry."""
+    from companion.sim.metrics import summarize
+
+    sc = result.scenario
+    assert sc is not None and result.metrics is not None
+    eps = _eps(sc)
+    summary = dict(summarize(sc, sc.algorithm, [result.metrics], eps))
+    summary["swarm"] = {
+        "agents": sc.agents.count,
+        "exit_code": result.exit_code,
+        "located": result.located,
+        "collision": result.collision,
+        "launch_to_start_s": _round(result.wall_launch_to_start_s),
+        "start_to_located_s": _round(result.wall_start_to_located_s),
+        "launch_to_located_s": _round(result.wall_launch_to_located_s),
+        "agents_counted": None if result.members is None else int(result.members.sum()),
+        "agent_exit_codes": {str(k): v for k, v in result.agent_exit_codes.items()},
+        "run_dir": str(result.run_dir),
+        "records": [str(p) for p in result.records],
+    }
+    return summary
+
+
+def _round(v: float | None) -> float | None:
+    return None if v is None else round(float(v), 2)
+
+
+def _eps(scenario) -> float:
+    """eps [14] for this scenario, as the simulator reports it."""
+    from companion.sim import metrics
+
+    fn = getattr(metrics, "scenario_eps", None) or getattr(metrics, "eps_for_scenario", None)
+    if fn is not None:
+        return float(fn(scenario))
+    from companion.control import algebraic_connectivity, convergence_radius
+    import numpy as np
+
+    n = scenario.agents.count
+    laplacian = n * np.eye(n) - np.ones((n, n))  # all-to-all
+    return float(convergence_radius(scenario.gains.alpha, scenario.gains.beta, n,
+                                    algebraic_connectivity(laplacian)))
+
+
+def write_plots(result: SwarmResult, path: Path) -> list[Path]:
+    """The plots `companion sim --plot` draws, on the observed SITL trajectories."""
+    from companion.sim import plots
+
+    sc = result.scenario
+    assert sc is not None and result.times is not None and result.positions is not None
+    out = [path]
+    fig = plots.plot_trajectories(sc, result.positions, title=f"{sc.name}: SITL swarm")
+    plots.save(fig, path)
+    centroid = path.with_name(f"{path.stem}-centroid{path.suffix or '.png'}")
+    fig = plots.plot_centroid(sc, result.times, result.positions, title=f"{sc.name}: SITL centroid")
+    plots.save(fig, centroid)
+    out.append(centroid)
+    return out
+
+
+def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
+    sc = result.scenario
+    m = result.metrics
+    verdict = "LOCATED" if result.located else "NOT LOCATED"
+    if result.collision:
+        verdict += ", COLLISION"
+    print(f"{sc.name}: {sc.agents.count} SITL agents, algorithm {sc.algorithm}: {verdict}")
+    if result.wall_start_to_located_s is not None:
+        print(f"  time to locate: {result.wall_start_to_located_s:.1f} s after start "
+              f"({result.wall_launch_to_located_s:.1f} s after launch)")
+    print(f"  final centroid error {m.final_centroid_error_m:.3f} m (eps {summary.get('eps_m', float('nan')):.3f} m), "
+          f"residual speed {m.residual_speed_mps:.3f} m/s")
+    print(f"  min obstacle distance {m.min_obstacle_distance_m:.3f} m, "
+          f"min agent separation {m.min_agent_separation_m:.3f} m")
+    print(f"  run directory (configs, logs, flight records): {result.run_dir}")
+
+
+def run(args: argparse.Namespace) -> int:
+    opts = SwarmOptions(
+        scenario_path=args.scenario, agents=args.agents, mocap_agents=args.mocap_agents,
+        timeout_s=args.timeout, run_dir=args.run_dir, rate_hz=args.rate,
+    )
+    display = LiveDisplay(sys.stderr)
+    sup = ProcessSupervisor()
+    try:
+        result = run_swarm(opts, sup, display)
+    except ConfigError as exc:
+        print(str(exc), file=sys.stderr)
+        return 2
+    except LaunchError as exc:
+        print(f"companion swarm: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("companion swarm: interrupted; every process it started has been stopped",
+              file=sys.stderr)
+        return 130
+    finally:
+        sup.kill_all_now()  # last resort if the event loop itself was torn down mid-way
+    summary = summary_dict(result)
+    if args.plot is not None:
+        for p in write_plots(result, args.plot):
+            display.message(f"[swarm] plot written: {p}")
+    if args.json:
+        print(json.dumps(summary, default=float))
+    else:
+        print_human(result, summary)
+    return result.exit_code
+
+
+def run_swarm(opts: SwarmOptions, sup: ProcessSupervisor | None = None,
+              display: LiveDisplay | None = None) -> SwarmResult:
+    """Fly one virtual swarm to the end (also the tests' entry point).
+
+    Raises ConfigError (bad scenario or drone config), LaunchError (could not bring the
+    swarm up) or KeyboardInterrupt; every process it started is ended either way."""
+    from companion.swarm.mesh_observer import MeshObserver
+
+    sup = sup or ProcessSupervisor()
+    launcher = Launcher(opts, sup, display, MeshObserver)
+
+    async def main() -> SwarmResult:
+        loop = asyncio.get_running_loop()
+        task = asyncio.current_task()
+        assert task is not None
+        # SIGTERM to the launcher: land and clean up like Ctrl-C does.
+        try:
+            loop.add_signal_handler(signal.SIGTERM, task.cancel)
+        except (NotImplementedError, RuntimeError):  # not the main thread
+            pass
+        try:
+            return await launcher.run()
+        finally:
+            try:
+                loop.remove_signal_handler(signal.SIGTERM)
+            except (NotImplementedError, RuntimeError):
+                pass
+
+    try:
+        return asyncio.run(main())
+    except asyncio.CancelledError:
+        raise KeyboardInterrupt from None
+    finally:
+        sup.kill_all_now()

@@ -1,0 +1,512 @@
+"""The virtual-swarm supervisor: one SITL world, N agent processes, one observer; always cleaned up.
+
+Sequence (each step bounded by a timeout, each failure a clear message):
+1. load the scenario (ConfigError -> exit 2), make the run directory, allocate every port;
+2. start the SITL world (`sitl --scenario ... --base-port ... --control-port ...`), read its
+   JSON ready line;
+3. write one drone config per agent (H5's format), validate each with H5's loader;
+4. open the observer session on the mesh, start the agents (`companion run --config ...`),
+   each in its own process group;
+5. wait until every agent is alive on the mesh and ready (airborne, waiting for start),
+   then send `start` (re-sent until every agent has left the waiting phase);
+6. watch: sample the trajectories, redraw the live table, stop when the target is located
+   (the simulator's own metrics on the observed track) or at the timeout;
+7. send `land` (re-sent), wait for every agent to land and exit, SIGTERM (an agent lands on
+   SIGTERM) then SIGKILL what is left, agents first, the world last;
+8. evaluate the observed trajectories with the simulator's metrics and summary.
+
+Steps 4-7 run inside the ProcessSupervisor's context, so an exception, Ctrl-C or SIGTERM
+anywhere still ends every process this launcher started.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import inspect
+import math
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.errors import ConfigError
+from companion.scenario import Scenario, load_scenario
+from companion.swarm.configs import (
+    AgentPlan, resize_scenario, validate_drone_config, write_drone_configs,
+)
+from companion.swarm.observer import ObservedState, SwarmObserver
+from companion.swarm.ports import SwarmPorts, allocate_swarm_ports
+from companion.swarm.procs import Child, ChildExited, ProcessSupervisor, parse_ready_line
+from companion.swarm.table import AgentView, LiveDisplay, SwarmView
+from companion.swarm.trajectory import TrackRecorder, centroid_path, centroid_speed
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "paper-test1.yaml"
+
+# Agent phases as the agents publish them (H5's flight status); the launcher only needs to
+# know which mean "waiting for start", "in the mission" and "down".
+WAITING_PHASES = frozenset({"waiting_start", "waiting", "ready", "hover", "hovering"})
+MISSION_PHASES = frozenset({"mission", "offboard", "flying", "running", "holding", "hold",
+                            "avoiding"})
+DOWN_PHASES = frozenset({"landed", "disarmed", "done", "exited", "stopped"})
+
+SAMPLE_PERIOD_S = 0.1   # trajectory sampling [s] (agents publish at 20 Hz)
+VIEW_PERIOD_S = 0.5     # live table refresh [s]
+JUDGE_PERIOD_S = 0.5    # how often "located?" is evaluated [s]
+FRESH_S = 1.5           # an agent whose last state is older than this is not counted
+
+
+def python_entry(module: str, function: str = "main") -> list[str]:
+    """argv that runs `module.function()` with this interpreter (no PATH lookup)."""
+    return [sys.executable, "-c",
+            f"import sys; from {module} import {function}; sys.exit({function}())"]
+
+
+@dataclass
+class TimedAction:
+    """Something a test (or a demo) does `at_s` seconds after the start command.
+
+    `run(ctx)` may be a plain function or a coroutine function; ctx is the SwarmContext."""
+
+    at_s: float
+    run: Callable[["SwarmContext"], Any | Awaitable[Any]]
+    name: str = "action"
+
+
+@dataclass
+class SwarmOptions:
+    scenario_path: Path = DEFAULT_SCENARIO
+    agents: int | None = None           # resize a circle scenario
+    mocap_agents: int = 0               # first K agents take poses from the virtual OptiTrack
+    timeout_s: float = 120.0            # mission time limit after start [s]
+    run_dir: Path | None = None         # default: a new temporary directory
+    swarm_name: str | None = None       # default: unique per run (Zenoh key prefix)
+    rate_hz: float = 20.0
+    startup_timeout_s: float = 90.0     # SITL ready + agents airborne and waiting
+    land_timeout_s: float = 40.0        # from the land command until every agent exited
+    stop_when_located: bool = True
+    agent_env: dict[int, dict[str, str]] = field(default_factory=dict)  # by agent index
+    config_overrides: dict[int, dict[str, Any]] = field(default_factory=dict)
+    failsafe: dict[str, Any] | None = None  # extra failsafe.* keys for every agent
+    sitl_args: list[str] = field(default_factory=list)
+    actions: list[TimedAction] = field(default_factory=list)
+    validate_configs: bool = True       # tests turn this off to hand a bad config to an agent
+
+
+@dataclass
+class SwarmContext:
+    """What a running launcher exposes to TimedActions (tests)."""
+
+    scenario: Scenario
+    ports: SwarmPorts
+    ready: dict[str, Any]
+    plans: list[AgentPlan]
+    agents: dict[int, Child]            # by agent index
+    sitl: Child
+    observer: SwarmObserver
+    run_dir: Path
+    t_start: float | None = None        # time.monotonic() of the start command
+    notes: dict[str, Any] = field(default_factory=dict)  # actions leave results here
+
+    def mission_time(self) -> float:
+        return 0.0 if self.t_start is None else time.monotonic() - self.t_start
+
+
+@dataclass
+class SwarmResult:
+    exit_code: int
+    scenario: Scenario | None
+    run_dir: Path | None
+    error: str | None = None
+    located: bool = False
+    collision: bool = False
+    metrics: Any = None                 # companion.sim.metrics.TrialMetrics
+    summary: dict[str, Any] | None = None
+    times: np.ndarray | None = None     # (T,) [s since start]
+    positions: np.ndarray | None = None  # (T, N, 2) [m, world]
+    members: np.ndarray | None = None   # (N,) bool: agents counted for "located"
+    wall_launch_to_start_s: float | None = None
+    wall_start_to_located_s: float | None = None
+    wall_launch_to_located_s: float | None = None
+    phases: dict[int, list[tuple[float | None, str]]] = field(default_factory=dict)
+    agent_exit_codes: dict[int, int | None] = field(default_factory=dict)
+    sitl_exit_code: int | None = None
+    logs: dict[str, Path] = field(default_factory=dict)
+    records: list[Path] = field(default_factory=list)
+    notes: dict[str, Any] = field(default_factory=dict)
+
+
+class LaunchError(RuntimeError):
+    """The swarm could not be brought up (a child died or a step timed out)."""
+
+
+def make_run_dir(opts: SwarmOptions, scenario_name: str) -> Path:
+    if opts.run_dir is not None:
+        opts.run_dir.mkdir(parents=True, exist_ok=True)
+        return opts.run_dir.resolve()
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path(tempfile.mkdtemp(prefix=f"companion-swarm-{scenario_name}-{stamp}-"))
+
+
+def sitl_argv(scenario_path: Path, ports: SwarmPorts, with_natnet: bool,
+              extra: list[str]) -> list[str]:
+    argv = [*python_entry("sitl.cli"), "--scenario", str(scenario_path),
+            "--base-port", str(ports.mavlink_base), "--control-port", str(ports.sitl_control)]
+    if with_natnet:
+        argv += ["--natnet", "--natnet-command-port", str(ports.natnet_command),
+                 "--natnet-data-port", str(ports.natnet_data)]
+    return argv + list(extra)
+
+
+def natnet_from_ready(ready: dict[str, Any], count: int) -> dict[str, Any] | None:
+    """The NatNet settings agents need, from the SITL ready line's "natnet" entry."""
+    nat = ready.get("natnet")
+    if not nat:
+        return None
+    ids = nat.get("rigid_body_ids")
+    if ids is None:
+        bodies = nat.get("bodies") or nat.get("rigid_bodies") or []
+        by_vehicle = {b.get("vehicle"): b.get("id") for b in bodies if isinstance(b, dict)}
+        ids = [by_vehicle.get(i, i + 1) for i in range(count)]
+    return {
+        "command_port": nat.get("command_port"),
+        "data_port": nat.get("data_port"),
+        "multicast_group": nat.get("multicast_group"),
+        "rigid_body_ids": list(ids),
+        "up_axis": nat.get("up_axis", "y"),
+    }
+
+
+class Launcher:
+    """Runs one virtual swarm flight. `supervisor` is passed in so that the caller can
+    still SIGKILL everything synchronously if the event loop itself is torn down."""
+
+    def __init__(self, opts: SwarmOptions, supervisor: ProcessSupervisor,
+                 display: LiveDisplay | None, observer_factory: Callable[..., SwarmObserver]):
+        self.opts = opts
+        self.sup = supervisor
+        self.display = display
+        self.observer_factory = observer_factory
+        self.result = SwarmResult(exit_code=1, scenario=None, run_dir=None)
+
+    def say(self, text: str) -> None:
+        if self.display is not None:
+            self.display.message(text)
+
+    # -------------------------------------------------------------------------------- run
+    async def run(self) -> SwarmResult:
+        t_launch = time.monotonic()
+        opts, res = self.opts, self.result
+        base_scenario = load_scenario(opts.scenario_path)  # ConfigError -> caller, exit 2
+        run_dir = make_run_dir(opts, base_scenario.name)
+        res.run_dir = run_dir
+        scenario, scenario_path = resize_scenario(base_scenario, opts.agents, run_dir)
+        res.scenario = scenario
+        n = scenario.agents.count
+        if not 0 <= opts.mocap_agents <= n:
+            raise ConfigError(scenario.path, "agents.count",
+                              f"--mocap-agents {opts.mocap_agents} must be between 0 and {n}")
+        swarm_name = opts.swarm_name or f"sitl-{os.getpid()}-{int(time.time() * 1000) % 10**8}"
+        ports = allocate_swarm_ports(n)
+        self.sup.log_dir = run_dir / "logs"
+
+        sitl = await self.sup.spawn(
+            "sitl", sitl_argv(scenario_path, ports, opts.mocap_agents > 0, opts.sitl_args), tier=0)
+        res.logs["sitl"] = run_dir / "logs" / "sitl.log"
+        try:
+            ready = await sitl.wait_for_line(parse_ready_line, opts.startup_timeout_s,
+                                             "JSON ready line")
+        except (ChildExited, TimeoutError) as exc:
+            raise LaunchError(f"the SITL world did not start: {exc}") from None
+        if len(ready["vehicles"]) != n:
+            raise LaunchError(f"SITL started {len(ready['vehicles'])} vehicles, the scenario has {n}")
+        for i, v in enumerate(ready["vehicles"]):
+            if v["mavlink_port"] != ports.mavlink_base + i:
+                raise LaunchError(f"SITL vehicle {i} sends to port {v['mavlink_port']}, "
+                                  f"expected {ports.mavlink_base + i}")
+        natnet = natnet_from_ready(ready, n)
+        if opts.mocap_agents and natnet is None:
+            raise LaunchError("--mocap-agents needs the SITL world's virtual OptiTrack, "
+                              "but its ready line announced no NatNet stream")
+
+        plans = write_drone_configs(
+            scenario=scenario, scenario_path=scenario_path, ports=ports, run_dir=run_dir,
+            swarm_name=swarm_name, mocap_agents=opts.mocap_agents, natnet=natnet,
+            mission_timeout_s=opts.timeout_s + 30.0, rate_hz=opts.rate_hz,
+            barrier_timeout_s=opts.startup_timeout_s, failsafe=opts.failsafe,
+            overrides=opts.config_overrides)
+        if opts.validate_configs:
+            for p in plans:
+                validate_drone_config(p.config_path, scenario)  # ConfigError -> exit 2
+
+        observer = self.observer_factory(
+            swarm_name=swarm_name, listen=ports.observer_endpoint,
+            connect=[p.zenoh_endpoint for p in plans], agent_ids=[p.agent_id for p in plans])
+        observer.open()
+        try:
+            agents: dict[int, Child] = {}
+            for p in plans:
+                env = {**os.environ, **opts.agent_env.get(p.index, {})}
+                agents[p.index] = await self.sup.spawn(
+                    f"agent-{p.agent_id}",
+                    [sys.executable, "-m", "companion", "run", "--config", str(p.config_path)],
+                    env=env, tier=1)
+                res.logs[f"agent-{p.agent_id}"] = run_dir / "logs" / f"agent-{p.agent_id}.log"
+            ctx = SwarmContext(scenario=scenario, ports=ports, ready=ready, plans=plans,
+                               agents=agents, sitl=sitl, observer=observer, run_dir=run_dir)
+            self.say(f"[swarm] {n} agents of {scenario.name} starting; run directory {run_dir}")
+            await self._wait_ready(ctx)
+            ctx.t_start = time.monotonic()
+            res.wall_launch_to_start_s = ctx.t_start - t_launch
+            self.say(f"[swarm] all {n} agents airborne and waiting after "
+                     f"{res.wall_launch_to_start_s:.1f} s: start")
+            track = await self._fly(ctx)
+            if res.wall_start_to_located_s is not None:
+                res.wall_launch_to_located_s = res.wall_launch_to_start_s + res.wall_start_to_located_s
+            await self._land(ctx)
+            res.notes.update(ctx.notes)
+        finally:
+            await asyncio.shield(self.sup.stop_all())
+            observer.close()
+        res.sitl_exit_code = sitl.returncode
+        res.agent_exit_codes = {p.agent_id: agents[p.index].returncode for p in plans}
+        res.records = sorted(q for p in plans if p.records_dir.is_dir()
+                             for q in p.records_dir.rglob("*") if q.is_file())
+        self._evaluate(scenario, track)
+        return res
+
+    # ------------------------------------------------------------------------- start-up
+    def _check_children(self, ctx: SwarmContext, waiting_for: str) -> None:
+        if not ctx.sitl.alive:
+            raise LaunchError(str(ChildExited(ctx.sitl, waiting_for)))
+        for child in ctx.agents.values():
+            if not child.alive:
+                raise LaunchError(str(ChildExited(child, waiting_for)))
+
+    def _record_phases(self, ctx: SwarmContext, states: dict[int, ObservedState]) -> None:
+        """Each agent's phase changes, stamped with mission time (None before start)."""
+        t = round(ctx.mission_time(), 2) if ctx.t_start is not None else None
+        for aid, st in states.items():
+            hist = self.result.phases.setdefault(aid, [])
+            if not hist or hist[-1][1] != st.phase:
+                hist.append((t, st.phase))
+
+    async def _wait_ready(self, ctx: SwarmContext) -> None:
+        deadline = time.monotonic() + self.opts.startup_timeout_s
+        ids = {p.agent_id for p in ctx.plans}
+        while True:
+            self._check_children(ctx, "every agent to be airborne and waiting for start")
+            alive = ctx.observer.alive_ids()
+            states = ctx.observer.latest()
+            self._record_phases(ctx, states)
+            self._show(ctx, states, "starting", None)
+            waiting = {a for a, s in states.items()
+                       if s.phase in WAITING_PHASES and time.monotonic() - s.received_at < FRESH_S}
+            if ids <= alive and ids <= waiting:
+                break
+            if time.monotonic() > deadline:
+                missing = sorted(ids - (alive & waiting))
+                detail = ", ".join(
+                    f"agent {a}: {'alive' if a in alive else 'not alive on the mesh'}, "
+                    f"phase {states[a].phase if a in states else 'none seen'}" for a in missing)
+                raise LaunchError(f"agents not ready after {self.opts.startup_timeout_s:.0f} s: {detail}")
+            await asyncio.sleep(0.2)
+        ctx.observer.send_command("start")
+
+    # ----------------------------------------------------------------------------- flight
+    async def _fly(self, ctx: SwarmContext) -> TrackRecorder:
+        opts, res = self.opts, self.result
+        plans = ctx.plans
+        track = TrackRecorder(tuple(str(p.agent_id) for p in plans))
+        pending = sorted(opts.actions, key=lambda a: a.at_s)
+        action_tasks: list[asyncio.Task[Any]] = []
+        next_view = next_judge = 0.0
+        last_start_resend = time.monotonic()
+        judge = _LocatedJudge(ctx.scenario)
+        try:
+            while True:
+                now = time.monotonic()
+                t = now - (ctx.t_start or now)
+                states = ctx.observer.latest()
+                self._record_phases(ctx, states)
+                for aid, st in states.items():
+                    track.update(str(aid), *st.position)
+                track.sample(t)
+                # start is idempotent: re-send until nobody is still waiting for it
+                if (any(s.phase in WAITING_PHASES for s in states.values())
+                        and now - last_start_resend > 1.0 and t < 10.0):
+                    ctx.observer.send_command("start")
+                    last_start_resend = now
+                while pending and pending[0].at_s <= t:
+                    action = pending.pop(0)
+                    self.say(f"[swarm] t={t:.1f} s: {action.name}")
+                    outcome = action.run(ctx)
+                    if inspect.isawaitable(outcome):
+                        action_tasks.append(asyncio.ensure_future(outcome))
+                members = self._members(ctx, states, now)
+                if t >= next_judge:
+                    next_judge = t + JUDGE_PERIOD_S
+                    times, positions = track.arrays()
+                    if judge.located(times, positions, members) and opts.stop_when_located:
+                        res.wall_start_to_located_s = t
+                        self.say(f"[swarm] target located at t={t:.1f} s "
+                                 f"(centroid error {judge.last_error:.2f} m)")
+                        break
+                if t >= next_view:
+                    next_view = t + VIEW_PERIOD_S
+                    self._show(ctx, states, "flying", t, track, members)
+                if t >= opts.timeout_s:
+                    self.say(f"[swarm] timeout after {opts.timeout_s:.0f} s: landing")
+                    break
+                if not ctx.sitl.alive:
+                    raise LaunchError(str(ChildExited(ctx.sitl, "the end of the mission")))
+                if not any(c.alive for c in ctx.agents.values()):
+                    self.say("[swarm] every agent process has exited")
+                    break
+                await asyncio.sleep(SAMPLE_PERIOD_S)
+        finally:
+            for task in action_tasks:
+                if not task.done():
+                    task.cancel()
+            if action_tasks:
+                done = await asyncio.gather(*action_tasks, return_exceptions=True)
+                for outcome in done:
+                    if isinstance(outcome, BaseException) and not isinstance(
+                            outcome, asyncio.CancelledError):
+                        raise outcome
+        self.result.members = self._members(ctx, ctx.observer.latest(), time.monotonic())
+        return track
+
+    def _members(self, ctx: SwarmContext, states: dict[int, ObservedState], now: float) -> np.ndarray:
+        """Agents counted for "located": alive, fresh, and not landed or landing.
+
+        An agent killed mid-flight, or one that landed on a failsafe, no longer belongs to
+        the formation the others are converging with."""
+        out = np.zeros(len(ctx.plans), dtype=bool)
+        for p in ctx.plans:
+            st = states.get(p.agent_id)
+            out[p.index] = (
+                ctx.agents[p.index].alive and st is not None
+                and now - st.received_at < FRESH_S and st.phase not in DOWN_PHASES
+                and "land" not in st.phase
+            )
+        return out
+
+    def _show(self, ctx: SwarmContext, states: dict[int, ObservedState], stage: str,
+              t: float | None, track: TrackRecorder | None = None,
+              members: np.ndarray | None = None) -> None:
+        if self.display is None:
+            return
+        now = time.monotonic()
+        target = np.asarray(ctx.scenario.target, dtype=float)
+        views = []
+        for p in ctx.plans:
+            st = states.get(p.agent_id)
+            views.append(AgentView(
+                agent_id=f"{p.agent_id}{'*' if p.pose_source == 'mocap' else ''}",
+                phase=st.phase if st else "-",
+                modes=st.modes if st else "",
+                distance_m=float(np.linalg.norm(np.asarray(st.position) - target)) if st else None,
+                neighbours=st.neighbours if st else None,
+                loop_hz=st.loop_hz if st else None,
+                age_s=now - st.received_at if st else None,
+                alive=ctx.agents[p.index].alive,
+            ))
+        err = speed = None
+        if track is not None and len(track) and members is not None and members.any():
+            times, positions = track.arrays()
+            cent = centroid_path(positions, members)
+            err = float(np.linalg.norm(cent[-1] - target))
+            speed = centroid_speed(times, cent)
+        self.display.update(now, views, SwarmView(stage, t, err, speed,
+                                                  _LocatedJudge.tolerance(ctx.scenario)))
+
+    # ---------------------------------------------------------------------------- landing
+    async def _land(self, ctx: SwarmContext) -> None:
+        """Land everyone: the land command, re-sent; then SIGTERM (lands too) for any agent
+        that has not exited by the deadline; stop_all finishes the job."""
+        ctx.observer.send_command("land")
+        deadline = time.monotonic() + self.opts.land_timeout_s
+        last_send = time.monotonic()
+        while any(c.alive for c in ctx.agents.values()) and time.monotonic() < deadline:
+            states = ctx.observer.latest()
+            self._record_phases(ctx, states)
+            self._show(ctx, states, "landing", ctx.mission_time())
+            if time.monotonic() - last_send > 1.0:
+                ctx.observer.send_command("land")
+                last_send = time.monotonic()
+            await asyncio.sleep(0.2)
+        still = [c for c in ctx.agents.values() if c.alive]
+        if still:
+            self.say(f"[swarm] {len(still)} agent(s) still running after the land command: "
+                     f"SIGTERM ({', '.join(c.name for c in still)})")
+            await self.sup.stop(still, grace_s=20.0)
+
+    # ------------------------------------------------------------------------- evaluation
+    def _evaluate(self, scenario: Scenario, track: TrackRecorder) -> None:
+        from companion.sim.metrics import evaluate_trajectory
+
+        res = self.result
+        times, positions = track.arrays()
+        res.times, res.positions = times, positions
+        members = res.members if res.members is not None else np.ones(positions.shape[1], bool)
+        metrics = _evaluate_members(scenario, times, positions, members)
+        res.metrics = metrics
+        res.located = bool(metrics.located)
+        res.collision = bool(metrics.collision) or bool(
+            evaluate_trajectory(scenario, times, _fill_nan(positions)).collision)
+        res.exit_code = 0 if res.located and not res.collision else 1
+
+
+def _fill_nan(positions: np.ndarray) -> np.ndarray:
+    """Replace NaN (not heard from yet) by the agent's first known position."""
+    out = positions.copy()
+    for i in range(out.shape[1]):
+        col = out[:, i, :]
+        ok = np.all(np.isfinite(col), axis=1)
+        if not ok.any():
+            col[:] = 1e6 + 10.0 * i  # never seen: far away, harmless for the metrics
+            continue
+        first = int(np.argmax(ok))
+        col[:first] = col[first]
+        # after that, sample-and-hold already keeps the last known position
+    return out
+
+
+def _evaluate_members(scenario: Scenario, times: np.ndarray, positions: np.ndarray,
+                      members: np.ndarray):
+    """The simulator's metrics on the agents still in the formation."""
+    import dataclasses
+
+    from companion.sim.metrics import evaluate_trajectory
+
+    pos = _fill_nan(positions)
+    if members.all() or not members.any():
+        return evaluate_trajectory(scenario, times, pos)
+    sub = dataclasses.replace(scenario, agents=dataclasses.replace(
+        scenario.agents, count=int(members.sum())))
+    return evaluate_trajectory(sub, times, pos[:, members, :])
+
+
+class _LocatedJudge:
+    """Decides "located" during the flight with the same metrics the summary uses."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.last_error = math.nan
+
+    @staticmethod
+    def tolerance(scenario: Scenario) -> float | None:
+        return scenario.success.tolerance_m
+
+    def located(self, times: np.ndarray, positions: np.ndarray, members: np.ndarray) -> bool:
+        if len(times) < 5 or not members.any():
+            return False
+        m = _evaluate_members(self.scenario, times, positions, members)
+        self.last_error = float(m.final_centroid_error_m)
+        return bool(m.located)
