@@ -49,6 +49,7 @@ class Child:
     log_path: Path | None
     started_at: float  # time.monotonic()
     tail: deque[str] = field(default_factory=lambda: deque(maxlen=30))
+    history: deque[str] = field(default_factory=lambda: deque(maxlen=2000))
     handlers: list[LineHandler] = field(default_factory=list)
     _reader: asyncio.Task[None] | None = None
     _exited: asyncio.Event = field(default_factory=asyncio.Event)
@@ -91,9 +92,8 @@ class Child:
     async def wait_for_line(
         self, predicate: Callable[[str], Any], timeout: float, what: str
     ) -> Any:
-        """First output line (from now on) for which `predicate` returns a truthy value.
-
-        Returns that value. Raises ChildExited if the child ends first, TimeoutError after
+        """First output line for which `predicate` returns a truthy value, looking at the
+        lines already printed (the last 2000) and then at new ones. Returns that value. Raises ChildExited if the child ends first, TimeoutError after
         `timeout` seconds.
         """
         loop = asyncio.get_running_loop()
@@ -110,6 +110,10 @@ class Child:
             if value:
                 found.set_result(value)
 
+        for old in list(self.history):
+            value = predicate(old)
+            if value:
+                return value
         self.handlers.append(handler)
         exit_wait = asyncio.ensure_future(self._exited.wait())
         try:
@@ -207,6 +211,7 @@ class ProcessSupervisor:
                     break
                 line = raw.decode("utf-8", errors="replace").rstrip("\r\n")
                 child.tail.append(line)
+                child.history.append(line)
                 if child._log is not None:
                     child._log.write(line + "\n")
                 for handler in list(child.handlers):
