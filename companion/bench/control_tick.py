@@ -145,16 +145,18 @@ def run(ctx) -> BenchmarkResult:
             samples = time_ticks(ctx.repo, algorithm, 6, n_obstacles, calls, warmup)
             result.add(key, "us", samples, f"one step, 6 agents (5 neighbours), memory 5, "
                        f"{n_obstacles} obstacles in view, algorithm {algorithm}")
-            result.info.append((f"control tick p99, 6 agents, {n_obstacles} obst., alg {algorithm}", key, "p99"))
-            if n_obstacles == 0:
-                result.info.append((f"control tick, 6 agents, 0 obstacles, alg {algorithm}", key, "median"))
+            result.info.append((f"control tick, 6 agents, {n_obstacles} obstacles, algorithm {algorithm}",
+                                key, "median,p99"))
     for algorithm in (1, 2):
+        keys = []
         for n in SWARM_SIZES:
             key = f"control_tick.growth.alg{algorithm}.agents{n}"
             samples = time_ticks(ctx.repo, algorithm, n, 3, growth_calls, warmup)
             result.add(key, "us", samples, f"one step, {n} agents ({n - 1} neighbours), 3 obstacles, "
                        f"algorithm {algorithm}")
-            result.info.append((f"control tick, {n} agents, 3 obst., alg {algorithm}", key, "median"))
+            keys.append(key)
+        result.info.append((f"control tick vs swarm size {'/'.join(map(str, SWARM_SIZES))} agents, "
+                            f"3 obstacles, algorithm {algorithm}", keys, "median"))
     if ctx.profile and not ctx.quick:
         worst = [o for o in result.outcomes() if o.met is False]
         for o in worst:

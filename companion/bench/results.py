@@ -131,6 +131,17 @@ def judge(target: Target, measurements: dict[str, Measurement], why_missing: str
                          target.threshold, m.unit, value, met, verdict)
 
 
+def _number(value: float) -> str:
+    a = abs(value)
+    if a != 0 and (a < 1e-3 or a >= 1e6):
+        return f"{value:.2e}"
+    if a >= 100:
+        return f"{value:.0f}"
+    if a >= 10:
+        return f"{value:.1f}"
+    return f"{value:.3g}"
+
+
 def format_value(value: float | None, unit: str) -> str:
     if value is None or not math.isfinite(value):
         return "n/a"
@@ -158,8 +169,8 @@ class BenchmarkResult:
     notes: list[str] = field(default_factory=list)
     profile: list[str] = field(default_factory=list)  # top entries of a profile, when one was taken
     facts: dict[str, Any] = field(default_factory=dict)  # parameters the run used
-    # measurements without a target worth a README row: (label, measurement key, statistic)
-    info: list[tuple[str, str, str]] = field(default_factory=list)
+    # measurements without a target worth a README row: see info_rows
+    info: list[tuple[str, Any, str]] = field(default_factory=list)
     duration_s: float = 0.0
 
     def add(self, key: str, unit: str, samples: Iterable[float], description: str = "") -> Measurement:
@@ -173,16 +184,24 @@ class BenchmarkResult:
         return [judge(t, by_key, why) for t in self.targets]
 
     def info_rows(self) -> list[dict[str, str]]:
+        """README rows without a target. An info entry is (label, key or keys, statistics):
+        several keys give "a / b / c unit" (e.g. growth with swarm size); statistics may be
+        "median,p99" to show both."""
         by_key = {m.key: m for m in self.measurements}
         rows = []
-        for label, key, stat in self.info:
-            m = by_key.get(key)
-            if m is None:
+        for label, keys, stats in self.info:
+            keys = [keys] if isinstance(keys, str) else list(keys)
+            ms = [by_key[k] for k in keys if k in by_key]
+            if not ms:
                 continue
-            text = format_value(m.stat(stat), m.unit)
-            if stat not in ("median", "value") and m.stat(stat) is not None:
-                text += f" ({stat})"
-            rows.append({"label": label, "measurement": key, "statistic": stat, "measured": text})
+            parts = []
+            for stat in stats.split(","):
+                values = " / ".join(_number(m.stat(stat)) for m in ms)
+                unit = ms[0].unit
+                text = f"{values}x" if unit == "x" else f"{values} {unit}"
+                parts.append(text if stat in ("median", "value") else f"{text} ({stat})")
+            rows.append({"label": label, "measurements": ",".join(keys), "statistic": stats,
+                         "measured": ", ".join(parts)})
         return rows
 
     def to_json(self) -> dict[str, Any]:
