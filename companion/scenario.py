@@ -338,7 +338,7 @@ class Scenario:
 
         if self.agents.formation == "list":
             return np.asarray(self.agents.offsets, dtype=float)
-        from companion.control import formation_offsets
+        from companion.control.formation import formation_offsets
 
         return np.asarray(
             formation_offsets(self.agents.formation, self.agents.count, self.agents.radius),
@@ -880,7 +880,7 @@ def _build_control_params(sc: Scenario, algorithm: int, agent: int | None = None
     """
     if algorithm not in ALGORITHMS:
         raise ConfigError(sc.path, "algorithm", f"must be 1 or 2, got {algorithm!r}")
-    from companion.control import ControlParams, SafetyParams
+    from companion.control.params import ControlParams, SafetyParams
 
     s = sc.safety
     enabled = s.boundary.agents is None or agent is None or agent in s.boundary.agents

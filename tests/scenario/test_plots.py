@@ -1,0 +1,68 @@
+"""The plot functions take plain arrays (as the swarm launcher has them) and write PNGs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("matplotlib")
+
+from companion.scenario import load_scenario  # noqa: E402
+from companion.sim import plots  # noqa: E402
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _tracks(sc, T=120, trials=3):
+    start = sc.start_positions()
+    off = sc.formation_offsets()
+    rest = np.asarray(sc.target) + off - off.mean(axis=0)
+    a = np.linspace(0.0, 1.0, T)[:, None, None]
+    base = start[None] * (1 - a) + rest[None] * a
+    rng = np.random.default_rng(0)
+    return np.linspace(0.0, 30.0, T), [base + rng.normal(0, 0.05, (1, sc.agents.count, 2))
+                                       for _ in range(trials)]
+
+
+def _is_png(path):
+    data = path.read_bytes()
+    return len(data) > 5000 and data[:8] == PNG_MAGIC
+
+
+def test_trajectories_centroid_and_gradient_field_write_pngs(tmp_path):
+    sc = load_scenario("configs/scenarios/lab-2.yaml")
+    times, trials = _tracks(sc)
+    p1 = tmp_path / "traj.png"
+    plots.save(plots.plot_trajectories(sc, trials), p1)
+    p2 = tmp_path / "sub" / "centroid.png"
+    plots.save(plots.plot_centroid(sc, times, trials, tolerance_m=0.25), p2)
+    X, Y = np.meshgrid(np.linspace(0.5, 7.0, 14), np.linspace(-3.4, -0.8, 7))
+    tx, ty = sc.target
+    p3 = tmp_path / "grad.png"
+    plots.save(plots.plot_gradient_field(sc, X, Y, tx - X, ty - Y, agent=3,
+                                         formation=sc.formation_offsets(),
+                                         ghosts=[(3.5, -2.0)]), p3)
+    for p in (p1, p2, p3):
+        assert _is_png(p), p
+
+
+def test_one_trial_array_and_recorded_boxes(tmp_path):
+    sc = load_scenario("configs/scenarios/paper-test1.yaml")
+    _, trials = _tracks(sc, trials=1)
+    boxes = [plots.BoxView(center=(3.0, 0.0), angle=0.3, h=0.4, agent=0)]
+    p = tmp_path / "one.png"
+    plots.save(plots.plot_trajectories(sc, trials[0], boxes=boxes), p)
+    assert _is_png(p)
+
+
+def test_default_boxes_face_the_target():
+    sc = load_scenario("configs/scenarios/paper-test4.yaml")
+    (box,) = plots.default_boxes(sc)
+    assert box.center == (2.25, 2.25) and box.h == 0.4
+    assert box.angle == pytest.approx(np.pi / 4)
+
+
+def test_bad_shapes_are_refused():
+    sc = load_scenario("configs/scenarios/paper-test1.yaml")
+    with pytest.raises(ValueError, match=r"\(T, N, 2\)"):
+        plots.plot_trajectories(sc, [np.zeros((10, 6, 3))])
