@@ -1,0 +1,505 @@
+"""The flight agent of one drone: asyncio tasks with one owner each.
+
+Tasks (all created and cancelled by :meth:`Agent.run`):
+
+- ``control``: the fixed-rate loop (``rate_hz``, deadline accounting). Every tick, in every
+  phase: beat the watchdog, send systemd WATCHDOG=1, drain swarm commands, read pose and
+  telemetry, run the failsafe supervisor; while flying offboard: sense (J at own position,
+  obstacles within kappa), call the control core's ``AgentController`` (the same code the
+  simulator runs), send the velocity, publish own state, write the flight record.
+- ``mission``: the sequence connect -> position -> start barrier -> wait for ``start`` ->
+  arm -> take off -> zero setpoint -> offboard -> (fly) -> land -> disarm. It changes
+  ``phase``; the control task reads it.
+- the flight edge's telemetry followers (owned by ``MavsdkFlight``).
+
+Failures: an exception in any task -> zero velocity, land, exit 1. SIGTERM -> land (or PX4
+Hold, by config), exit 0. A stalled loop -> the watchdog thread zeroes the velocity (then lands
+if it lasts). Exit codes: 0 clean, 1 failsafe / error / barrier timeout (2 is the CLI's, bad
+config).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import enum
+import logging
+import math
+import os
+import signal
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from companion.app.failsafe import Action, BarrierVerdict, FailsafeSupervisor, StartBarrier, TickInputs
+from companion.app.ports import MeshPort, OwnState, PoseSource
+from companion.app.records import FlightRecorder
+from companion.app.sdnotify import SystemdNotifier
+from companion.app.watchdog import LoopWatchdog
+from companion.config import DroneConfig
+
+log = logging.getLogger("companion.agent")
+
+
+class Phase(str, enum.Enum):
+    CONNECTING = "connecting"
+    BARRIER = "barrier"
+    READY = "ready"            # waiting for the swarm's start, on the ground
+    TAKEOFF = "takeoff"
+    OFFBOARD = "offboard"      # flying the control law (or holding for a failsafe)
+    LANDING = "landing"
+    LANDED = "landed"
+    RELEASED = "released"      # the pilot / PX4 has the vehicle; we only watch
+    DONE = "done"
+
+
+class MissionEnd(Exception):
+    """Raised inside the mission sequence to end it with an exit code and a reason."""
+
+    def __init__(self, code: int, reason: str) -> None:
+        super().__init__(reason)
+        self.code = code
+
+
+@dataclass
+class LoopStats:
+    ticks: int = 0
+    overruns: int = 0           # ticks that started more than one period late
+    max_compute_s: float = 0.0
+    last_dt_s: float = 0.0
+
+
+@dataclass
+class Sensing:
+    """The world as this drone senses it (thesis 3.1: signal and obstacles from the world file).
+
+    ``signal(p)`` is J at position p (2,) [m, world]; obstacles within ``kappa`` are returned
+    with their scenario index as id; mocap obstacle bodies get ids 1000 + their index.
+    """
+
+    scenario: Any
+    kappa: float
+    _signal: Any = None
+
+    def __post_init__(self) -> None:
+        from companion.sim.world import Signal
+
+        self._signal = Signal.from_spec(self.scenario.signal)
+        self._obstacles = self.scenario.obstacle_positions()
+        self._radii = np.asarray([o.radius for o in self.scenario.obstacles], dtype=float)
+
+    def J(self, p2: np.ndarray) -> float:
+        return float(np.asarray(self._signal.value(np.asarray(p2, dtype=float).reshape(1, 2))).reshape(-1)[0])
+
+    def obstacles_near(self, p2: np.ndarray, extra: list[tuple[int, np.ndarray]] = ()) -> tuple[np.ndarray, np.ndarray]:
+        pos = self._obstacles
+        ids = np.arange(len(pos), dtype=int)
+        if extra:
+            pos = np.vstack([pos, np.asarray([e[1] for e in extra], dtype=float).reshape(-1, 2)])
+            ids = np.concatenate([ids, np.asarray([e[0] for e in extra], dtype=int)])
+        if len(pos) == 0:
+            return np.zeros((0, 2)), np.zeros(0, dtype=int)
+        near = np.linalg.norm(pos - p2, axis=1) <= self.kappa
+        return pos[near], ids[near]
+
+    def hit(self, p2: np.ndarray, agent_radius: float) -> int | None:
+        """Index of an obstacle this position collides with (closer than radius + agent radius)."""
+        if len(self._obstacles) == 0:
+            return None
+        d = np.linalg.norm(self._obstacles - p2, axis=1)
+        idx = np.nonzero(d < self._radii + agent_radius)[0]
+        return int(idx[0]) if len(idx) else None
+
+
+@dataclass
+class Agent:
+    cfg: DroneConfig
+    scenario: Any
+    flight: Any                   # companion.flight.MavsdkFlight or a loopback with its interface
+    mesh: MeshPort
+    pose: PoseSource
+    notifier: SystemdNotifier = field(default_factory=SystemdNotifier)
+    recorder: FlightRecorder | None = None
+
+    def __post_init__(self) -> None:
+        from companion.control import AgentController, NeighbourObs
+
+        self._NeighbourObs = NeighbourObs
+        params = self.scenario.control_params(agent=self.cfg.slot)
+        self.controller = AgentController(params, self.scenario.formation_offsets(), self.cfg.slot)
+        self.sensing = Sensing(self.scenario, float(params.kappa))
+        self.supervisor = FailsafeSupervisor.from_settings(self.cfg.failsafe)
+        self.phase = Phase.CONNECTING
+        self.stats = LoopStats()
+        self.exit_code: int | None = None
+        self.start_requested = asyncio.Event()
+        self.stop_requested = False
+        self.land_requested: str | None = None
+        self.sigterm = False
+        self.mission_t0: float | None = None
+        self.last_action: Action | None = None
+        self.last_command_v = np.zeros(2)
+        self._located_logged = False
+        self._hit_logged: set[int] = set()
+        self._end = asyncio.Event()
+        self._end_reason = ""
+        self._seq = 0
+        period = self.cfg.period_s
+        self.watchdog = LoopWatchdog(
+            timeout_s=self.cfg.failsafe.watchdog_periods * period,
+            on_stall=lambda age: self.flight.watchdog_zero(f"control loop silent {age:.3f} s"),
+            on_escalate=lambda age: self.flight.watchdog_land(f"control loop silent {age:.1f} s"),
+            escalate_after_s=self.cfg.failsafe.pose_stale_land_s,
+        )
+        self._wd_interval = SystemdNotifier.watchdog_interval_s()
+        self._wd_last = 0.0
+
+    # ------------------------------------------------------------------ journal
+
+    def say(self, text: str, level: int = logging.INFO) -> None:
+        """A journal line on stdout and an event in the flight record."""
+        log.log(level, "%s", text)
+        if self.recorder is not None:
+            self.recorder.event(text, self._t(), logging.getLevelName(level).lower())
+
+    def _t(self) -> float:
+        return 0.0 if self.mission_t0 is None else time.monotonic() - self.mission_t0
+
+    # ------------------------------------------------------------------ entry point
+
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        self._install_signals(loop)
+        self.mesh.open()
+        self.pose.open()
+        self.watchdog.start()
+        control = asyncio.create_task(self._control_loop(), name="control")
+        mission = asyncio.create_task(self._mission(), name="mission")
+        tasks = {control, mission}
+        try:
+            while True:
+                watched = tasks | set(self.flight.telemetry_tasks())
+                done, _ = await asyncio.wait(watched, return_when=asyncio.FIRST_COMPLETED)
+                if mission in done:
+                    break
+                broken = [t for t in done if not t.cancelled() and (t.exception() is not None or t is control)]
+                if broken:
+                    task = broken[0]
+                    self.say(f"task {task.get_name()} failed: {task.exception()!r}: holding, then landing", logging.ERROR)
+                    mission.cancel()
+                    with contextlib.suppress(BaseException):
+                        await mission
+                    self.exit_code = 1
+                    await self._emergency_land()
+                    break
+                tasks -= done
+            if mission.done() and not mission.cancelled():
+                exc = mission.exception()
+                if exc is None:
+                    self.exit_code = mission.result()
+                else:
+                    self.say(f"mission failed: {exc}: holding, then landing", logging.ERROR)
+                    self.exit_code = getattr(exc, "code", 1)
+                    await self._emergency_land()
+        finally:
+            self.notifier.stopping(f"exit {self.exit_code}")
+            self.watchdog.stop()
+            control.cancel()
+            with contextlib.suppress(BaseException):
+                await control
+            with contextlib.suppress(Exception):
+                self.mesh.close()
+            with contextlib.suppress(Exception):
+                self.pose.close()
+            with contextlib.suppress(Exception):
+                await self.flight.close()
+            if self.recorder is not None:
+                with contextlib.suppress(Exception):
+                    self.recorder.close()
+                log.info("flight record: %s (%d messages, %d dropped)", self.recorder.path,
+                         self.recorder.written, self.recorder.dropped)
+        return int(self.exit_code or 0)
+
+    def _install_signals(self, loop: asyncio.AbstractEventLoop) -> None:
+        def on_term(signame: str) -> None:
+            self.sigterm = True
+            action = self.cfg.failsafe.on_sigterm
+            self.say(f"{signame}: {action} before exit")
+            self._request_end(f"{signame}")
+
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, on_term, sig.name)
+        if os.environ.get("COMPANION_FAULT_INJECTION") == "1":
+            freeze_s = float(os.environ.get("COMPANION_FREEZE_S", "10"))
+
+            def freeze() -> None:
+                log.warning("fault injection: blocking the event loop for %.1f s", freeze_s)
+                time.sleep(freeze_s)  # deliberately inside the loop: the watchdog must catch it
+
+            loop.add_signal_handler(signal.SIGUSR1, freeze)
+
+    def _request_end(self, reason: str) -> None:
+        if not self._end.is_set():
+            self._end_reason = reason
+            self._end.set()
+        self.start_requested.set()  # wake a mission that waits for start
+
+    # ------------------------------------------------------------------ mission sequence
+
+    async def _mission(self) -> int:
+        cfg = self.cfg
+        f = self.flight
+        self.notifier.status("connecting to the autopilot")
+        self.say(f"agent {cfg.agent_id} ({cfg.name}) slot {cfg.slot}, swarm {cfg.swarm_name}, "
+                 f"autopilot {cfg.autopilot_url} sysid {cfg.system_id}, pose {cfg.pose_source}, "
+                 f"scenario {self.scenario.name}")
+        await f.connect(cfg.start.connect_timeout_s)
+        pos = await f.wait_for_position(cfg.start.connect_timeout_s)
+        self.say(f"autopilot connected, position ({pos[0]:.2f}, {pos[1]:.2f}, {pos[2]:.2f}) m")
+        if self._end.is_set():
+            return 0
+
+        # Start barrier: every expected member alive, before anything is armed.
+        self.phase = Phase.BARRIER
+        barrier = StartBarrier(frozenset(cfg.members), cfg.start.barrier_timeout_s)
+        self.notifier.ready(f"waiting for members {list(cfg.members)}")
+        while True:
+            alive = set(self.mesh.alive()) | {cfg.agent_id}
+            verdict = barrier.update(time.monotonic(), alive)
+            if verdict is BarrierVerdict.PASSED:
+                self.say(f"start barrier passed: members {sorted(alive & set(cfg.members))} alive")
+                break
+            if verdict is BarrierVerdict.TIMED_OUT:
+                self.say(f"start barrier timed out after {cfg.start.barrier_timeout_s:.0f} s: "
+                         f"missing {barrier.missing(alive)}; nothing armed", logging.ERROR)
+                return 1
+            if self._end.is_set():
+                return 0
+            await asyncio.sleep(0.1)
+
+        # Wait for the swarm's start (or start at once) on the ground.
+        self.phase = Phase.READY
+        already_flying = bool(f.telemetry.armed) and f.telemetry.landed_state == "IN_AIR"
+        if cfg.start.wait_for_command:
+            self.notifier.status("ready: waiting for the swarm's start")
+            self.say("ready: waiting for `companion mission start`")
+            await self.start_requested.wait()
+        if self._end.is_set():
+            return 0
+
+        if already_flying:
+            self.say("vehicle already armed and in the air: not arming or taking off again")
+        else:
+            self.phase = Phase.TAKEOFF
+            self.notifier.status("arming and taking off")
+            await f.arm()
+            self.say("armed")
+            await f.takeoff(cfg.altitude_m, cfg.start.takeoff_timeout_s)
+            self.say(f"at altitude {f.telemetry.position[2]:.2f} m")
+        if self._end.is_set():
+            return await self._finish(0)
+
+        # Offboard: zero setpoint first, then the mode; only once per flight.
+        if not self.supervisor.offboard.may_start_offboard():
+            raise MissionEnd(1, "offboard was left earlier: not re-entering it")
+        await f.start_offboard()
+        self.supervisor.offboard.engaged()
+        self.mission_t0 = time.monotonic()
+        self.phase = Phase.OFFBOARD
+        self.watchdog.arm()
+        self.notifier.status("flying offboard")
+        self.say("offboard: flying the control law")
+
+        timeout = cfg.mission_timeout_s
+        try:
+            await asyncio.wait_for(self._end.wait(), timeout)
+        except asyncio.TimeoutError:
+            self._end_reason = f"mission timeout {timeout:.0f} s"
+        self.watchdog.disarm()
+        reason = self._end_reason
+        code = 1 if reason.startswith("failsafe") or self.watchdog.tripped else 0
+        if self.phase is Phase.RELEASED:
+            self.say(f"not commanding any more ({reason}); the vehicle is the pilot's", logging.WARNING)
+            return 1
+        return await self._finish(code, reason)
+
+    async def _finish(self, code: int, reason: str = "") -> int:
+        """Leave the air: land (or PX4 Hold on SIGTERM with on_sigterm: hold), disarm."""
+        f = self.flight
+        if self.sigterm and self.cfg.failsafe.on_sigterm == "hold":
+            self.say("SIGTERM with on_sigterm hold: leaving the vehicle in PX4 Hold")
+            self.supervisor.offboard.released()
+            await f.hold_mode()
+            self.phase = Phase.DONE
+            return code
+        self.phase = Phase.LANDING
+        self.supervisor.offboard.released()
+        self.notifier.status(f"landing ({reason})" if reason else "landing")
+        self.say(f"landing ({reason})" if reason else "landing")
+        await f.land(self.cfg.failsafe.land_timeout_s)
+        await f.disarm()
+        self.phase = Phase.LANDED
+        self.say("landed and disarmed")
+        return code
+
+    async def _emergency_land(self) -> None:
+        """After an internal error: zero velocity, then land; never raises."""
+        with contextlib.suppress(Exception):
+            self.flight.hold_velocity()
+        if self.phase in (Phase.OFFBOARD, Phase.TAKEOFF) or getattr(self.flight.telemetry, "armed", False):
+            try:
+                await self._finish(1, "internal error")
+            except Exception as e:
+                self.say(f"emergency landing failed: {e!r}", logging.CRITICAL)
+
+    # ------------------------------------------------------------------ control loop
+
+    async def _control_loop(self) -> None:
+        period = self.cfg.period_s
+        next_t = time.monotonic()
+        prev = next_t
+        while True:
+            now = time.monotonic()
+            if now < next_t:
+                await asyncio.sleep(next_t - now)
+                now = time.monotonic()
+            if now - next_t > period:
+                # Missed at least one whole deadline: count it, and do not try to catch up.
+                self.stats.overruns += 1
+                next_t = now
+            next_t += period
+            self.stats.last_dt_s = now - prev
+            prev = now
+            self.watchdog.beat()
+            if self._wd_interval is not None and now - self._wd_last >= self._wd_interval:
+                self.notifier.watchdog()
+                self._wd_last = now
+            self._tick(now)
+            compute = time.monotonic() - now
+            self.stats.ticks += 1
+            self.stats.max_compute_s = max(self.stats.max_compute_s, compute)
+
+    def _drain_commands(self) -> None:
+        for cmd in self.mesh.poll_commands():
+            if cmd == "start":
+                if self.stop_requested:
+                    self.say("swarm command start: resuming")
+                else:
+                    self.say("swarm command start")
+                self.stop_requested = False
+                self.start_requested.set()
+            elif cmd == "stop":
+                self.say("swarm command stop: holding")
+                self.stop_requested = True
+            elif cmd == "land":
+                self.say("swarm command land")
+                self.land_requested = "swarm command land"
+                self._request_end("land command")
+
+    def _tick(self, now: float) -> None:
+        self._drain_commands()
+        f = self.flight
+        tel = f.telemetry
+        pose = self.pose.latest()
+        peers = self.mesh.peers() if self.phase is not Phase.CONNECTING else []
+        peers = [p for p in peers if p.slot != self.cfg.slot and 0 <= p.slot < self.scenario.agents.count]
+        if pose is not None:
+            self._publish(pose, peers)
+        if self.phase is not Phase.OFFBOARD:
+            return
+
+        decision = self.supervisor.step(TickInputs(
+            now=now, last_pose_t=pose.t_rx if pose is not None else None,
+            last_telemetry_t=tel.last_rx_t, connected=tel.connected, flight_mode=tel.flight_mode,
+            neighbour_count=len(peers), expects_peers=len(self.cfg.members) > 1,
+            stop_requested=self.stop_requested, land_requested=self.land_requested is not None,
+            watchdog_tripped=self.watchdog.tripped,
+        ))
+        if decision.action != self.last_action:
+            self.say(f"failsafe: {decision.action.name}" + (f" ({'; '.join(decision.reasons)})" if decision.reasons else ""),
+                     logging.WARNING if decision.action is not Action.FLY else logging.INFO)
+            self.last_action = decision.action
+        t = now - (self.mission_t0 or now)
+        row: dict[str, Any] = {"t": t, "agent": self.cfg.agent_id, "phase": self.phase.value,
+                               "action": decision.action.name, "reasons": list(decision.reasons)}
+        v_cmd = np.zeros(2)
+        if decision.action is Action.STOP:
+            f.stop_commanding()
+            self.phase = Phase.RELEASED
+            self._request_end("failsafe: " + "; ".join(decision.reasons))
+        elif decision.action is Action.LAND:
+            f.hold_velocity()
+            if decision.reasons == ("land requested",):
+                self._request_end(self.land_requested or "land requested")
+            else:
+                self._request_end("failsafe: " + "; ".join(decision.reasons))
+        elif pose is None:
+            f.hold_velocity()
+        else:
+            p2 = pose.position[:2]
+            J = self.sensing.J(p2)
+            obs_pos, obs_ids = self.sensing.obstacles_near(p2, self.pose.obstacles())
+            nb = self._NeighbourObs(
+                positions=np.asarray([p.position for p in peers], dtype=float).reshape(-1, 2),
+                signal=np.asarray([p.signal for p in peers], dtype=float),
+                slots=np.asarray([p.slot for p in peers], dtype=int),
+            )
+            cmd = self.controller.step(t, p2, J, nb, obs_pos, obs_ids)
+            self._last_cmd = cmd
+            if decision.action is Action.FLY:
+                v_cmd = np.asarray(cmd.velocity, dtype=float)
+                f.set_velocity_world(v_cmd)
+            else:
+                f.hold_velocity()
+            row.update({
+                "J": cmd.J, "J_q": cmd.J_q, "gradient": list(np.asarray(cmd.gradient, dtype=float)),
+                "gradient_valid": bool(cmd.gradient_valid), "avoiding": bool(cmd.avoiding),
+                "obstacles": [{"id": int(i), "mode": {1: "mode1", 2: "mode2"}.get(int(m), str(m)), "frame_rad": float(a)}
+                              for i, m, a in cmd.modes],
+                "terms": {k: list(np.asarray(v, dtype=float)) for k, v in cmd.terms.items()},
+            })
+            self._journal_events(p2, peers)
+        self.last_command_v = v_cmd
+        if self.recorder is not None:
+            row.update({
+                "position": list(pose.position) if pose is not None else None,
+                "v_cmd": list(v_cmd),
+                "v_meas": list(tel.velocity) if tel.velocity is not None else None,
+                "neighbours": len(peers),
+                "neighbour_age_s": max((p.age_s for p in peers), default=0.0),
+                "pose_age_s": (now - pose.t_rx) if pose is not None else None,
+                "loop_dt_s": self.stats.last_dt_s, "compute_s": time.monotonic() - now,
+                "overruns": self.stats.overruns,
+            })
+            self.recorder.record(row)
+
+    def _publish(self, pose, peers) -> None:
+        cmd = getattr(self, "_last_cmd", None)
+        J = cmd.J if cmd is not None else self.sensing.J(pose.position[:2])
+        vel = self.flight.telemetry.velocity
+        self.mesh.publish(OwnState(
+            agent_id=self.cfg.agent_id, slot=self.cfg.slot, position=np.asarray(pose.position, dtype=float),
+            velocity=np.asarray(vel if vel is not None else np.zeros(3), dtype=float),
+            J=float(J), J_q=float(cmd.J_q if cmd is not None else J),
+            shared_signal=float(cmd.shared_signal if cmd is not None else J),
+            avoiding=bool(cmd.avoiding) if cmd is not None else False, phase=self.phase.value,
+        ))
+
+    def _journal_events(self, p2: np.ndarray, peers) -> None:
+        """The thesis' console lines (Appendix A, Figure 49)."""
+        hit = self.sensing.hit(p2, self.scenario.agents.agent_radius)
+        if hit is not None and hit not in self._hit_logged:
+            self._hit_logged.add(hit)
+            self.say(f"obstacle hit at ({p2[0]:.2f}, {p2[1]:.2f}) m (obstacle {hit})", logging.WARNING)
+        if not self._located_logged:
+            positions = [p2] + [p.position for p in peers]
+            if len(positions) == len(self.cfg.members):
+                centroid = np.mean(positions, axis=0)
+                tol = self.scenario.success.tolerance_m or 0.25
+                target = np.asarray(self.scenario.target, dtype=float)
+                if np.linalg.norm(centroid - target) <= tol:
+                    self._located_logged = True
+                    self.say(f"target located: centroid ({centroid[0]:.2f}, {centroid[1]:.2f}) m, "
+                             f"{np.linalg.norm(centroid - target):.2f} m from the target, t = {self._t():.1f} s")

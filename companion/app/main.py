@@ -1,0 +1,35 @@
+"""Builds the real edges for a DroneConfig and runs the agent (``companion run``)."""
+
+from __future__ import annotations
+
+import logging
+
+from companion.app.agent import Agent
+from companion.app.pose import AutopilotPose
+from companion.app.records import FlightRecorder
+from companion.app.sdnotify import SystemdNotifier
+from companion.config import DroneConfig
+
+log = logging.getLogger("companion.app")
+
+
+async def run_agent(cfg: DroneConfig, scenario) -> int:
+    from companion.app.mesh_adapter import ZenohMeshPort
+    from companion.flight import MavsdkFlight
+
+    flight = MavsdkFlight(cfg.autopilot_url, cfg.system_id, rate_hz=cfg.rate_hz)
+    if cfg.pose_source == "mocap":
+        from companion.app.pose import MocapPose
+
+        pose = MocapPose(cfg, flight)
+    else:
+        pose = AutopilotPose(flight)
+    mesh = ZenohMeshPort(cfg)
+    recorder = None
+    if cfg.records_dir is not None:
+        recorder = FlightRecorder(cfg.records_dir, cfg.swarm_name, cfg.agent_id, metadata={
+            "config": str(cfg.path), "scenario": str(scenario.path), "name": cfg.name,
+            "slot": str(cfg.slot), "rate_hz": str(cfg.rate_hz)})
+        log.info("flight record: %s", recorder.path)
+    agent = Agent(cfg, scenario, flight, mesh, pose, SystemdNotifier(), recorder)
+    return await agent.run()

@@ -1,0 +1,160 @@
+"""Flight records: one MCAP file per flight, one message per control tick.
+
+MCAP because Foxglove, ``mcap`` CLI and ROS 2 tooling read it directly; the channels are JSON
+with a JSON Schema, so Foxglove plots every field without a plug-in. Topics:
+
+- ``/agent/tick`` (schema ``companion.AgentTick``): what the thesis' data saving kept (3.1):
+  position, J, J_q, gradient and whether it was valid, each obstacle's mode and frame, the
+  formation / gradient / avoidance / safety terms, commanded and measured velocity, neighbour
+  count and the age of their data, plus the failsafe action and loop timing.
+- ``/agent/event`` (schema ``companion.AgentEvent``): phase changes, failsafes, journal lines.
+
+Writing happens on a writer thread fed by a bounded queue, so a slow SD card never delays the
+control loop: ``record()`` only enqueues (a full queue drops the tick and counts it).
+Vectors are lists in the world frame (x, y [, z]) [m] or [m/s]; times in seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import threading
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+TICK_SCHEMA: dict[str, Any] = {
+    "title": "companion.AgentTick",
+    "description": "One control tick of one agent. World frame (x, y horizontal, z up), metres, seconds.",
+    "type": "object",
+    "properties": {
+        "t": {"type": "number", "description": "seconds since mission start"},
+        "agent": {"type": "integer"},
+        "phase": {"type": "string"},
+        "action": {"type": "string", "description": "FLY | HOLD | LAND | STOP"},
+        "reasons": {"type": "array", "items": {"type": "string"}},
+        "position": {"type": "array", "items": {"type": "number"}, "description": "[m, world] x, y, z"},
+        "J": {"type": "number"},
+        "J_q": {"type": "number"},
+        "gradient": {"type": "array", "items": {"type": "number"}},
+        "gradient_valid": {"type": "boolean"},
+        "avoiding": {"type": "boolean"},
+        "obstacles": {"type": "array", "items": {"type": "object", "properties": {
+            "id": {"type": "integer"}, "mode": {"type": "string"}, "frame_rad": {"type": "number"}}}},
+        "terms": {"type": "object", "additionalProperties": {"type": "array", "items": {"type": "number"}},
+                  "description": "velocity terms [m/s, world]: formation, gradient, avoidance, safety"},
+        "v_cmd": {"type": "array", "items": {"type": "number"}, "description": "commanded [m/s, world]"},
+        "v_meas": {"type": "array", "items": {"type": "number"}, "description": "measured [m/s, world]"},
+        "neighbours": {"type": "integer"},
+        "neighbour_age_s": {"type": "number", "description": "oldest neighbour state used [s]"},
+        "pose_age_s": {"type": "number"},
+        "loop_dt_s": {"type": "number", "description": "time since the previous tick [s]"},
+        "compute_s": {"type": "number", "description": "time spent in this tick [s]"},
+        "overruns": {"type": "integer", "description": "ticks so far that missed their deadline"},
+    },
+}
+
+EVENT_SCHEMA: dict[str, Any] = {
+    "title": "companion.AgentEvent",
+    "type": "object",
+    "properties": {"t": {"type": "number"}, "agent": {"type": "integer"}, "level": {"type": "string"},
+                   "text": {"type": "string"}},
+}
+
+
+def _clean(value: Any) -> Any:
+    """JSON has no NaN: non-finite numbers become null (a reader sees 'unknown', not a crash)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if hasattr(value, "tolist"):
+        return _clean(value.tolist())
+    if hasattr(value, "item"):
+        return _clean(value.item())
+    return value
+
+
+class FlightRecorder:
+    """Writes ``<directory>/<swarm>-agent<id>-<UTC time>.mcap`` from its own thread."""
+
+    def __init__(self, directory: Path, swarm: str, agent_id: int, *, max_queue: int = 2000,
+                 metadata: dict[str, str] | None = None) -> None:
+        directory.mkdir(parents=True, exist_ok=True)
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        self.path = directory / f"{swarm}-agent{agent_id}-{stamp}.mcap"
+        n = 1
+        while self.path.exists():
+            n += 1
+            self.path = directory / f"{swarm}-agent{agent_id}-{stamp}-{n}.mcap"
+        self.agent_id = agent_id
+        self.dropped = 0
+        self.written = 0
+        self._queue: queue.Queue = queue.Queue(maxsize=max_queue)
+        self._metadata = dict(metadata or {})
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
+        self._thread.start()
+
+    def record(self, tick: dict[str, Any]) -> None:
+        """Enqueue one tick (never blocks)."""
+        self._put(("tick", time.time_ns(), tick))
+
+    def event(self, text: str, t: float, level: str = "info") -> None:
+        self._put(("event", time.time_ns(), {"t": t, "agent": self.agent_id, "level": level, "text": text}))
+
+    def _put(self, item) -> None:
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Flush and finish the file (MCAP summary and index written)."""
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join(timeout_s)
+        if self._error is not None:
+            raise RuntimeError(f"flight record {self.path} failed: {self._error}") from self._error
+
+    def _run(self) -> None:
+        from mcap.writer import Writer
+
+        try:
+            with open(self.path, "wb") as f:
+                w = Writer(f)
+                w.start(profile="", library="companion")
+                tick_schema = w.register_schema("companion.AgentTick", "jsonschema", json.dumps(TICK_SCHEMA).encode())
+                event_schema = w.register_schema("companion.AgentEvent", "jsonschema", json.dumps(EVENT_SCHEMA).encode())
+                channels = {
+                    "tick": w.register_channel("/agent/tick", "json", tick_schema),
+                    "event": w.register_channel("/agent/event", "json", event_schema),
+                }
+                if self._metadata:
+                    w.add_metadata("companion", self._metadata)
+                seq = 0
+                while True:
+                    item = self._queue.get()
+                    if item is None:
+                        break
+                    kind, t_ns, payload = item
+                    seq += 1
+                    w.add_message(channels[kind], log_time=t_ns, publish_time=t_ns, sequence=seq,
+                                  data=json.dumps(_clean(payload), separators=(",", ":")).encode())
+                    self.written += 1
+                w.finish()
+        except BaseException as e:  # reported by close(); the flight goes on without a record
+            self._error = e
+
+
+def read_records(path: str | Path) -> Iterator[tuple[str, dict[str, Any]]]:
+    """Yield (topic, message) from a flight record, in log-time order."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            yield channel.topic, json.loads(message.data)

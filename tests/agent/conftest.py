@@ -1,0 +1,10 @@
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture
+def repo() -> Path:
+    return REPO

@@ -1,0 +1,125 @@
+"""The failsafe state machines, driven with made-up times."""
+
+from companion.app.failsafe import (Action, BarrierVerdict, FailsafeSupervisor, LinkMonitor, NeighbourTimeout,
+                                    OffboardGuard, OffboardState, PoseStaleness, PoseVerdict, StallDetector,
+                                    StartBarrier, TickInputs)
+from companion.config import FailsafeSettings
+
+
+def test_stale_pose_holds_then_lands_and_landing_is_latched():
+    m = PoseStaleness(hold_after_s=0.5, land_after_s=3.0)
+    assert m.update(10.0, 10.0) is PoseVerdict.OK
+    assert m.update(10.49, 10.0) is PoseVerdict.OK
+    assert m.update(10.5, 10.0) is PoseVerdict.HOLD
+    assert m.update(10.6, 10.55) is PoseVerdict.OK          # pose back before land: resume
+    assert m.update(13.54, 10.55) is PoseVerdict.HOLD
+    assert m.update(13.55, 10.55) is PoseVerdict.LAND
+    assert m.update(13.6, 13.6) is PoseVerdict.LAND          # a pose that comes back does not undo it
+    assert PoseStaleness(0.5, 3.0).update(0.0, None) is PoseVerdict.HOLD
+
+
+def test_link_lost_on_silence_or_disconnect():
+    m = LinkMonitor(lost_after_s=1.5)
+    assert not m.update(5.0, 4.0, True)
+    assert m.update(5.5, 4.0, True)
+    assert m.update(5.0, 5.0, False)
+    assert not m.update(5.1, 5.0, True)                     # back
+    assert m.update(0.0, None, True)
+
+
+def test_offboard_guard_never_reenters_after_a_takeover():
+    g = OffboardGuard()
+    assert g.may_start_offboard() and not g.may_command()
+    assert g.update("HOLD") is OffboardState.NOT_ENGAGED    # before we engage, modes are not ours
+    g.engaged()
+    assert g.may_command() and not g.may_start_offboard()
+    assert g.update("OFFBOARD") is OffboardState.ENGAGED
+    assert g.update("POSCTL") is OffboardState.TAKEN_OVER
+    assert g.taken_over_mode == "POSCTL"
+    assert g.update("OFFBOARD") is OffboardState.TAKEN_OVER  # even if the mode comes back
+    g.engaged()
+    assert g.state is OffboardState.TAKEN_OVER and not g.may_command() and not g.may_start_offboard()
+
+
+def test_offboard_guard_expects_mode_changes_we_asked_for():
+    g = OffboardGuard()
+    g.engaged()
+    g.released()
+    assert g.update("LAND") is OffboardState.RELEASED
+    assert not g.may_start_offboard()
+
+
+def test_no_neighbours_holds_after_the_timeout_and_resumes():
+    m = NeighbourTimeout(hold_after_s=3.0)
+    assert not m.update(0.0, 2, True)
+    assert not m.update(2.9, 0, True)
+    assert m.update(3.0, 0, True)
+    assert not m.update(3.1, 1, True)
+    assert not m.update(6.0, 0, True)
+    assert m.update(6.2, 0, True)
+    assert not NeighbourTimeout(3.0).update(100.0, 0, False)   # a swarm of one never holds for this
+    never = NeighbourTimeout(3.0)
+    assert not never.update(0.0, 0, True) and never.update(3.0, 0, True)  # never saw anyone
+
+
+def test_stall_detector_fires_once_escalates_once_and_sees_recovery():
+    d = StallDetector(timeout_s=0.15, escalate_after_s=3.0)
+    assert d.update(1.0, 0.9) is None
+    assert d.update(1.05, 0.9) == "stall"
+    assert d.update(1.1, 0.9) is None
+    assert d.update(3.9, 0.9) == "escalate"
+    assert d.update(4.0, 0.9) is None
+    assert d.update(4.1, 4.05) == "recovered"
+    assert d.update(4.2, 4.15) is None
+
+
+def test_start_barrier_passes_when_all_alive_and_times_out_otherwise():
+    b = StartBarrier(frozenset({1, 2, 4, 5}), timeout_s=10.0)
+    assert b.update(0.0, {1, 2}) is BarrierVerdict.WAITING
+    assert b.missing({1, 2}) == [4, 5]
+    assert b.update(5.0, {1, 2, 4, 5, 9}) is BarrierVerdict.PASSED
+    t = StartBarrier(frozenset({1, 2}), timeout_s=10.0)
+    t.update(0.0, {1})
+    assert t.update(9.9, {1}) is BarrierVerdict.WAITING
+    assert t.update(10.0, {1}) is BarrierVerdict.TIMED_OUT
+    assert t.update(11.0, {1, 2}) is BarrierVerdict.TIMED_OUT   # final
+
+
+def _inputs(now, **kw):
+    base = dict(now=now, last_pose_t=now, last_telemetry_t=now, connected=True, flight_mode="OFFBOARD",
+                neighbour_count=2, expects_peers=True)
+    base.update(kw)
+    return TickInputs(**base)
+
+
+def test_supervisor_priorities():
+    s = FailsafeSupervisor.from_settings(FailsafeSettings())
+    s.offboard.engaged()
+    assert s.step(_inputs(0.0)).action is Action.FLY
+    assert s.step(_inputs(1.0, stop_requested=True)).action is Action.HOLD
+    d = s.step(_inputs(2.0, last_pose_t=1.0))
+    assert d.action is Action.HOLD and d.reasons == ("pose stale",)
+    d = s.step(_inputs(3.0, land_requested=True, stop_requested=True))
+    assert d.action is Action.LAND and d.reasons == ("land requested",)
+    d = s.step(_inputs(4.0, watchdog_tripped=True))
+    assert d.action is Action.LAND and "control loop stalled" in d.reasons
+    d = s.step(_inputs(5.0, flight_mode="POSCTL", land_requested=True))
+    assert d.action is Action.STOP and "POSCTL" in d.reasons[0]
+    assert s.step(_inputs(6.0)).action is Action.STOP           # the take-over is final
+
+
+def test_supervisor_link_loss_stops_commanding_and_does_not_blame_the_pilot():
+    s = FailsafeSupervisor.from_settings(FailsafeSettings(link_lost_s=1.5))
+    s.offboard.engaged()
+    d = s.step(_inputs(10.0, last_telemetry_t=8.0, flight_mode="OFFBOARD"))
+    assert d.action is Action.STOP and d.reasons == ("autopilot link lost",)
+    assert s.offboard.state is OffboardState.ENGAGED
+    assert s.step(_inputs(10.1)).action is Action.FLY
+
+
+def test_supervisor_pose_stale_long_lands():
+    s = FailsafeSupervisor.from_settings(FailsafeSettings(pose_stale_hold_s=0.5, pose_stale_land_s=3.0))
+    s.offboard.engaged()
+    assert s.step(_inputs(0.0)).action is Action.FLY
+    assert s.step(_inputs(0.6, last_pose_t=0.0)).action is Action.HOLD
+    assert s.step(_inputs(3.0, last_pose_t=0.0)).action is Action.LAND

@@ -1,0 +1,53 @@
+"""MCAP flight records: round trip, JSON-schema channels Foxglove can open, NaN-safe."""
+
+import json
+import math
+
+from companion.app.records import FlightRecorder, read_records
+
+
+def test_ticks_and_events_round_trip(tmp_path):
+    rec = FlightRecorder(tmp_path, "lab", 4, metadata={"scenario": "lab-1"})
+    for k in range(50):
+        rec.record({"t": k * 0.05, "agent": 4, "position": [1.0 + k, -2.0, 1.0], "J": 3.5 - k * 0.01,
+                    "J_q": 3.6, "gradient": [0.1, math.nan], "gradient_valid": k > 3,
+                    "obstacles": [{"id": 0, "mode": "mode1", "frame_rad": 0.25}],
+                    "terms": {"formation": [0.0, 0.1], "gradient": [0.2, 0.0], "avoidance": [0, 0], "safety": [0, 0]},
+                    "v_cmd": [0.2, 0.1], "v_meas": [0.19, 0.1], "neighbours": 3, "neighbour_age_s": 0.04})
+    rec.event("target located", 2.5)
+    rec.close()
+    assert rec.path.suffix == ".mcap" and rec.path.name.startswith("lab-agent4-")
+    msgs = list(read_records(rec.path))
+    ticks = [m for topic, m in msgs if topic == "/agent/tick"]
+    events = [m for topic, m in msgs if topic == "/agent/event"]
+    assert len(ticks) == 50 and rec.dropped == 0
+    assert ticks[10]["position"] == [11.0, -2.0, 1.0]
+    assert ticks[10]["gradient"] == [0.1, None]          # NaN stored as null, never as invalid JSON
+    assert ticks[10]["obstacles"][0]["mode"] == "mode1"
+    assert ticks[10]["terms"]["formation"] == [0.0, 0.1]
+    assert events == [{"t": 2.5, "agent": 4, "level": "info", "text": "target located"}]
+
+
+def test_channels_carry_json_schemas(tmp_path):
+    from mcap.reader import make_reader
+
+    rec = FlightRecorder(tmp_path, "s", 1)
+    rec.record({"t": 0.0})
+    rec.close()
+    with open(rec.path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    schemas = {s.name: s for s in summary.schemas.values()}
+    assert schemas["companion.AgentTick"].encoding == "jsonschema"
+    tick_schema = json.loads(schemas["companion.AgentTick"].data)
+    for key in ("position", "J", "J_q", "gradient", "gradient_valid", "obstacles", "terms",
+                "v_cmd", "v_meas", "neighbours", "neighbour_age_s"):
+        assert key in tick_schema["properties"]
+    assert {c.topic: c.message_encoding for c in summary.channels.values()} == {"/agent/tick": "json", "/agent/event": "json"}
+
+
+def test_record_never_blocks_when_the_writer_falls_behind(tmp_path):
+    rec = FlightRecorder(tmp_path, "s", 1, max_queue=5)
+    for k in range(2000):
+        rec.record({"t": float(k)})
+    rec.close()
+    assert rec.written + rec.dropped == 2000

@@ -1,0 +1,101 @@
+"""The setpoint gate and the out-of-loop watchdog (unit level; the SITL edge test flies it)."""
+
+import math
+import threading
+import time
+
+import pytest
+
+from companion.app.watchdog import LoopWatchdog
+from companion.flight.gate import NonFiniteVelocity, SetpointGate
+
+
+class Recorder:
+    def __init__(self):
+        self.sent = []
+        self.lock = threading.Lock()
+
+    def __call__(self, n, e, d):
+        with self.lock:
+            self.sent.append((time.monotonic(), n, e, d, threading.current_thread().name))
+
+
+def test_gate_refuses_nan_and_sends_zero_instead():
+    r = Recorder()
+    g = SetpointGate(r)
+    assert g.command(0.3, -0.1, 0.0)
+    with pytest.raises(NonFiniteVelocity):
+        g.command(math.nan, 0.0, 0.0)
+    with pytest.raises(NonFiniteVelocity):
+        g.command(0.0, math.inf, 0.0)
+    assert [s[1:4] for s in r.sent] == [(0.3, -0.1, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)]
+
+
+def test_after_a_trip_no_late_setpoint_overrides_the_zero():
+    r = Recorder()
+    g = SetpointGate(r)
+    g.command(1.0, 0.0, 0.0)
+    g.trip("stalled")
+    assert not g.command(1.0, 0.0, 0.0)
+    assert r.sent[-1][1:4] == (0.0, 0.0, 0.0) and g.refused == 1
+    g.close()
+    g.trip("again")                       # closed: nothing at all goes out any more
+    assert len(r.sent) == 2
+
+
+def test_watchdog_zeroes_a_blocked_event_loop_within_a_few_periods():
+    """A real asyncio loop beating at 20 Hz is blocked by time.sleep (as the fault-injection hook
+    does); the watchdog thread must send zero from its own thread while the loop is still blocked."""
+    import asyncio
+
+    r = Recorder()
+    gate = SetpointGate(r)
+    period = 0.05
+    wd = LoopWatchdog(3 * period, on_stall=lambda age: gate.trip(f"{age:.3f}"))
+    blocked_at = {}
+
+    async def loop_body():
+        wd.start()
+        wd.arm()
+        for k in range(10):
+            wd.beat()
+            gate.command(0.5, 0.0, 0.0)
+            await asyncio.sleep(period)
+        blocked_at["t"] = time.monotonic()
+        time.sleep(1.0)                   # the stall
+        blocked_at["end"] = time.monotonic()
+        wd.beat()
+
+    try:
+        asyncio.run(loop_body())
+    finally:
+        wd.stop()
+    zeros = [s for s in r.sent if s[1:4] == (0.0, 0.0, 0.0)]
+    assert len(zeros) == 1
+    t_zero, thread = zeros[0][0], zeros[0][4]
+    assert thread == "loop-watchdog"
+    reaction = t_zero - blocked_at["t"]
+    assert blocked_at["t"] < t_zero < blocked_at["end"]
+    assert reaction < 3 * period + 0.1, f"zero after {reaction:.3f} s"
+    assert wd.stall_count == 1 and gate.tripped
+
+
+def test_watchdog_escalates_when_the_stall_lasts():
+    events = []
+    wd = LoopWatchdog(0.15, on_stall=lambda a: events.append(("stall", a)),
+                      on_escalate=lambda a: events.append(("land", a)), escalate_after_s=0.5)
+    wd.start()
+    wd.arm()
+    time.sleep(0.9)
+    wd.stop()
+    assert [e[0] for e in events] == ["stall", "land"]
+    assert 0.15 <= events[0][1] < 0.3 and 0.5 <= events[1][1] < 0.7
+
+
+def test_disarmed_watchdog_stays_quiet():
+    events = []
+    wd = LoopWatchdog(0.05, on_stall=lambda a: events.append(a))
+    wd.start()
+    time.sleep(0.2)
+    wd.stop()
+    assert events == []
