@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from companion.bench.results import BenchmarkResult, Target
+from companion.bench.results import BenchmarkResult, NotReady, Target
 from companion.bench.timing import profile_top
 
 SCENARIO = "configs/scenarios/paper-test1.yaml"
@@ -87,12 +87,12 @@ def run_reference(sc, engine_result, trials: int) -> tuple[float, np.ndarray]:
 
 def initial_conditions(sc, engine_result, trials: int):
     """(start (B,N,2), offsets (N,2), target (B,2), obstacles (B,M,2)) of the engine's trials."""
-    raise NotImplementedError("filled in against the engine's SimResult")
+    raise NotReady("filled in against the engine's SimResult")
 
 
 def run_one_at_a_time(sc, engine_result, trial_indices) -> tuple[float, float]:
     """Step the given trials one at a time through AgentController; (seconds, max |dr| [m])."""
-    raise NotImplementedError("filled in against the engine")
+    raise NotReady("filled in against the engine")
 
 
 def run(ctx) -> BenchmarkResult:
