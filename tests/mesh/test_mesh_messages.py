@@ -1,0 +1,143 @@
+"""State and command messages: encoding, size, and every validation rule (pure, no Zenoh)."""
+
+import json
+import math
+
+import pytest
+
+from companion.mesh import messages as m
+from companion.mesh.messages import Rejected, StateMessage, SwarmCommand, decode_command, decode_state
+
+
+def state(**kw) -> StateMessage:
+    base = dict(
+        agent_id=3, seq=10, boot=12345, position=(1.0, -2.0, 1.2), velocity=(0.1, 0.0, 0.0),
+        J=0.42, J_q=0.40, shared_signal=0.40, slot=2, avoiding=False, phase="flying",
+        flight="offboard", modes=((7, 1),), loop_hz=20.0, neighbours=5,
+    )
+    base.update(kw)
+    return StateMessage(**base)
+
+
+def good_dict() -> dict:
+    return json.loads(state().encode())
+
+
+def test_round_trip():
+    s = state()
+    assert decode_state(s.encode(), 3) == s
+
+
+def test_size_of_a_realistic_state_is_small():
+    # full-precision doubles everywhere, 4 obstacles in the mode table, 6-digit seq
+    s = state(
+        seq=123456, boot=4294967295, position=(1.234567890123, -2.345678901234, 1.2),
+        velocity=(0.123456789012, -0.023456789012, 0.0), J=0.4234567891234567,
+        J_q=0.4012345678901234, shared_signal=0.4012345678901234,
+        modes=((1, 1), (2, 2), (3, 0), (4, 1)), loop_hz=19.98,
+    )
+    size = len(s.encode())
+    print(f"state message v1: {size} bytes")
+    assert size < 400
+
+
+def test_none_fields_allowed():
+    s = state(J_q=None, flight=None, loop_hz=None, neighbours=None, modes=())
+    assert decode_state(s.encode(), 3) == s
+
+
+def test_encode_refuses_nan():
+    with pytest.raises(ValueError, match="non-finite"):
+        state(J=math.nan).encode()
+    with pytest.raises(ValueError):
+        state(position=(0.0, math.inf, 0.0)).encode()
+
+
+def _bytes(d: dict) -> bytes:
+    return json.dumps(d).encode()
+
+
+@pytest.mark.parametrize(
+    "mutate,reason",
+    [
+        (lambda d: d.__setitem__("id", 4), m.ID_MISMATCH),
+        (lambda d: d.__setitem__("id", "3"), m.TYPE),
+        (lambda d: d.__setitem__("id", True), m.TYPE),
+        (lambda d: d.__setitem__("seq", -1), m.OUT_OF_RANGE),
+        (lambda d: d.__setitem__("seq", 1.5), m.TYPE),
+        (lambda d: d.__setitem__("p", [0.0, 1.0]), m.TYPE),
+        (lambda d: d.__setitem__("p", [0.0, "1", 2.0]), m.TYPE),
+        (lambda d: d.__setitem__("p", [1e9, 0.0, 0.0]), m.OUT_OF_RANGE),
+        (lambda d: d.__setitem__("vel", [0.0, 0.0, 500.0]), m.OUT_OF_RANGE),
+        (lambda d: d.__setitem__("J", 1e300), m.OUT_OF_RANGE),
+        (lambda d: d.__setitem__("J", None), m.TYPE),
+        (lambda d: d.__setitem__("s", [1]), m.TYPE),
+        (lambda d: d.__setitem__("slot", 99999), m.OUT_OF_RANGE),
+        (lambda d: d.__setitem__("avoid", 1), m.TYPE),
+        (lambda d: d.__setitem__("phase", "DROP TABLE"), m.TYPE),
+        (lambda d: d.__setitem__("modes", [[1, 7]]), m.OUT_OF_RANGE),
+        (lambda d: d.__setitem__("modes", [[1, 1]] * 100), m.TYPE),
+        (lambda d: d.__setitem__("hz", -3.0), m.OUT_OF_RANGE),
+        (lambda d: d.__setitem__("nb", 1.0), m.TYPE),
+        (lambda d: d.__setitem__("extra", 1), m.SCHEMA),
+        (lambda d: d.pop("seq"), m.SCHEMA),
+        (lambda d: d.pop("v"), m.SCHEMA),
+        (lambda d: d.__setitem__("v", 2), m.VERSION),
+        (lambda d: d.__setitem__("v", "1"), m.VERSION),
+    ],
+)
+def test_each_rule_rejects_with_its_reason(mutate, reason):
+    d = good_dict()
+    mutate(d)
+    with pytest.raises(Rejected) as e:
+        decode_state(_bytes(d), 3)
+    assert e.value.reason == reason
+
+
+@pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity"])
+def test_json_nan_tokens_rejected(token):
+    raw = good_dict()
+    text = json.dumps(raw).replace('"J": 0.42', f'"J": {token}')
+    assert token in text
+    with pytest.raises(Rejected) as e:
+        decode_state(text.encode(), 3)
+    assert e.value.reason == m.NOT_FINITE
+
+
+@pytest.mark.parametrize(
+    "payload,reason",
+    [
+        (b"\xff\xfe garbage", m.NOT_JSON),
+        (b"{not json", m.NOT_JSON),
+        (b"[1, 2, 3]", m.SCHEMA),
+        (b"null", m.SCHEMA),
+        (b"{" + b" " * 5000 + b"}", m.TOO_LARGE),
+        (b"[" * 1000 + b"]" * 1000, m.NOT_JSON),
+    ],
+)
+def test_garbage_payloads(payload, reason):
+    with pytest.raises(Rejected) as e:
+        decode_state(payload, 3)
+    assert e.value.reason == reason
+
+
+def test_key_id_none_skips_id_check():
+    assert decode_state(state(agent_id=9).encode(), None).agent_id == 9
+
+
+def test_command_round_trip_and_validation():
+    c = SwarmCommand("land", target=4, issued_by="mission-cli")
+    assert decode_command(c.encode()) == c
+    assert len(c.command_id) == 16
+    with pytest.raises(ValueError):
+        SwarmCommand("explode").encode()
+    for bad, reason in [
+        (b'{"v":1,"cmd":"start"}', m.SCHEMA),
+        (b'{"v":1,"cmd":"start","cid":"XYZ"}', m.TYPE),
+        (b'{"v":1,"cmd":"start","cid":"0123456789abcdef","to":-1}', m.OUT_OF_RANGE),
+        (b'{"v":1,"cmd":"start","cid":"0123456789abcdef","to":true}', m.TYPE),
+        (b'{"v":9,"cmd":"start","cid":"0123456789abcdef"}', m.VERSION),
+    ]:
+        with pytest.raises(Rejected) as e:
+            decode_command(bad)
+        assert e.value.reason == reason
