@@ -84,13 +84,11 @@ def _eps(scenario) -> float:
     fn = getattr(metrics, "scenario_eps", None) or getattr(metrics, "eps_for_scenario", None)
     if fn is not None:
         return float(fn(scenario))
-    from companion.control import algebraic_connectivity, convergence_radius
-    import numpy as np
+    from companion.control import algebraic_connectivity, all_to_all, convergence_radius
 
     n = scenario.agents.count
-    laplacian = n * np.eye(n) - np.ones((n, n))  # all-to-all
     return float(convergence_radius(scenario.gains.alpha, scenario.gains.beta, n,
-                                    algebraic_connectivity(laplacian)))
+                                    algebraic_connectivity(all_to_all(n))))
 
 
 def write_plots(result: SwarmResult, path: Path) -> list[Path]:
@@ -140,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     except LaunchError as exc:
         print(f"companion swarm: {exc}", file=sys.stderr)
-        return 1
+        return exc.exit_code
     except KeyboardInterrupt:
         print("companion swarm: interrupted; every process it started has been stopped",
               file=sys.stderr)
@@ -164,10 +162,13 @@ def run_swarm(opts: SwarmOptions, sup: ProcessSupervisor | None = None,
 
     Raises ConfigError (bad scenario or drone config), LaunchError (could not bring the
     swarm up) or KeyboardInterrupt; every process it started is ended either way."""
-    from companion.swarm.mesh_observer import MeshObserver
+    def observer_factory(**kw):
+        from companion.swarm.mesh_observer import MeshObserver  # Zenoh only when flying
+
+        return MeshObserver(**kw)
 
     sup = sup or ProcessSupervisor()
-    launcher = Launcher(opts, sup, display, MeshObserver)
+    launcher = Launcher(opts, sup, display, observer_factory)
 
     async def main() -> SwarmResult:
         loop = asyncio.get_running_loop()

@@ -50,10 +50,11 @@ DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios"
 
 # Agent phases as the agents publish them (H5's flight status); the launcher only needs to
 # know which mean "waiting for start", "in the mission" and "down".
-WAITING_PHASES = frozenset({"waiting_start", "waiting", "ready", "hover", "hovering"})
-MISSION_PHASES = frozenset({"mission", "offboard", "flying", "running", "holding", "hold",
-                            "avoiding"})
-DOWN_PHASES = frozenset({"landed", "disarmed", "done", "exited", "stopped"})
+# H5's agent: connecting -> barrier -> ready (on the ground, waiting for start) -> takeoff ->
+# offboard -> landing -> landed | released (the pilot has it) | done.
+WAITING_PHASES = frozenset({"ready", "waiting_start", "waiting"})
+FLYING_PHASE = "offboard"
+DOWN_PHASES = frozenset({"landed", "released", "done", "disarmed"})
 
 SAMPLE_PERIOD_S = 0.1   # trajectory sampling [s] (agents publish at 20 Hz)
 VIEW_PERIOD_S = 0.5     # live table refresh [s]
@@ -95,6 +96,7 @@ class SwarmOptions:
     failsafe: dict[str, Any] | None = None  # extra failsafe.* keys for every agent
     sitl_args: list[str] = field(default_factory=list)
     actions: list[TimedAction] = field(default_factory=list)
+    on_agents_started: Callable[["SwarmContext"], Any] | None = None  # tests: watch start-up
     validate_configs: bool = True       # tests turn this off to hand a bad config to an agent
 
 
@@ -131,6 +133,7 @@ class SwarmResult:
     positions: np.ndarray | None = None  # (T, N, 2) [m, world]
     members: np.ndarray | None = None   # (N,) bool: agents counted for "located"
     wall_launch_to_start_s: float | None = None
+    t_all_offboard_s: float | None = None  # mission time when every agent was flying offboard
     wall_start_to_located_s: float | None = None
     wall_launch_to_located_s: float | None = None
     phases: dict[int, list[tuple[float | None, str]]] = field(default_factory=dict)
@@ -142,7 +145,13 @@ class SwarmResult:
 
 
 class LaunchError(RuntimeError):
-    """The swarm could not be brought up (a child died or a step timed out)."""
+    """The swarm could not be brought up (a child died or a step timed out).
+
+    exit_code 2 when the cause is a config an agent refused (it exited 2 at start-up)."""
+
+    def __init__(self, message: str, exit_code: int = 1) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 def make_run_dir(opts: SwarmOptions, scenario_name: str) -> Path:
@@ -158,26 +167,35 @@ def sitl_argv(scenario_path: Path, ports: SwarmPorts, with_natnet: bool,
     argv = [*python_entry("sitl.cli"), "--scenario", str(scenario_path),
             "--base-port", str(ports.mavlink_base), "--control-port", str(ports.sitl_control)]
     if with_natnet:
-        argv += ["--natnet", "--natnet-command-port", str(ports.natnet_command),
+        # Unicast: each agent's NatNet client subscribes on the command port. Multicast on
+        # loopback depends on the host's lo flags and routes; unicast always works there.
+        argv += ["--natnet", "--natnet-unicast", "--natnet-command-port", str(ports.natnet_command),
                  "--natnet-data-port", str(ports.natnet_data)]
     return argv + list(extra)
 
 
 def natnet_from_ready(ready: dict[str, Any], count: int) -> dict[str, Any] | None:
-    """The NatNet settings agents need, from the SITL ready line's "natnet" entry."""
+    """The NatNet settings agents need, from the SITL ready line's "natnet" entry.
+
+    Vehicle i's rigid body: the `rigid_bodies` entry with `"vehicle": i`, else
+    `vehicles[i]["rigid_body_id"]`, else id i + 1."""
     nat = ready.get("natnet")
     if not nat:
         return None
-    ids = nat.get("rigid_body_ids")
-    if ids is None:
-        bodies = nat.get("bodies") or nat.get("rigid_bodies") or []
-        by_vehicle = {b.get("vehicle"): b.get("id") for b in bodies if isinstance(b, dict)}
-        ids = [by_vehicle.get(i, i + 1) for i in range(count)]
+    bodies = [b for b in (nat.get("rigid_bodies") or []) if isinstance(b, dict)]
+    by_vehicle = {b["vehicle"]: b.get("id") for b in bodies if "vehicle" in b}
+    vehicles = ready.get("vehicles") or []
+    ids = []
+    for i in range(count):
+        rid = by_vehicle.get(i)
+        if rid is None and i < len(vehicles):
+            rid = vehicles[i].get("rigid_body_id")
+        ids.append(int(rid) if rid is not None else i + 1)
     return {
         "command_port": nat.get("command_port"),
         "data_port": nat.get("data_port"),
         "multicast_group": nat.get("multicast_group"),
-        "rigid_body_ids": list(ids),
+        "rigid_body_ids": ids,
         "up_axis": nat.get("up_axis", "y"),
     }
 
@@ -260,6 +278,8 @@ class Launcher:
             ctx = SwarmContext(scenario=scenario, ports=ports, ready=ready, plans=plans,
                                agents=agents, sitl=sitl, observer=observer, run_dir=run_dir)
             self.say(f"[swarm] {n} agents of {scenario.name} starting; run directory {run_dir}")
+            if opts.on_agents_started is not None:
+                opts.on_agents_started(ctx)
             await self._wait_ready(ctx)
             ctx.t_start = time.monotonic()
             res.wall_launch_to_start_s = ctx.t_start - t_launch
@@ -286,7 +306,10 @@ class Launcher:
             raise LaunchError(str(ChildExited(ctx.sitl, waiting_for)))
         for child in ctx.agents.values():
             if not child.alive:
-                raise LaunchError(str(ChildExited(child, waiting_for)))
+                # An agent that refuses its config exits 2 before touching the autopilot;
+                # nobody has armed yet (agents arm only after the start command).
+                code = 2 if child.returncode == 2 else 1
+                raise LaunchError(str(ChildExited(child, waiting_for)), exit_code=code)
 
     def _record_phases(self, ctx: SwarmContext, states: dict[int, ObservedState]) -> None:
         """Each agent's phase changes, stamped with mission time (None before start)."""
@@ -348,6 +371,10 @@ class Launcher:
                     outcome = action.run(ctx)
                     if inspect.isawaitable(outcome):
                         action_tasks.append(asyncio.ensure_future(outcome))
+                if (res.t_all_offboard_s is None and len(states) == len(plans)
+                        and all(s.phase == FLYING_PHASE for s in states.values())):
+                    res.t_all_offboard_s = t
+                    self.say(f"[swarm] t={t:.1f} s: every agent flying offboard")
                 members = self._members(ctx, states, now)
                 if t >= next_judge:
                     next_judge = t + JUDGE_PERIOD_S

@@ -1,0 +1,68 @@
+"""Shared pieces of the SITL integration tests: real processes (SITL stub, one `companion run`
+per agent), real MAVSDK, real Zenoh, all on 127.0.0.1 with ports from the swarm allocator.
+
+Every test here that flies needs the whole stack; until a piece has landed the test is
+skipped with the missing module named (never faked).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+SCENARIOS = REPO / "configs" / "scenarios"
+
+STACK = (
+    "sitl.cli",             # H3: the SITL world
+    "sitl.faults",          # H3: fault injection
+    "companion.app.cli",    # H5: the agent
+    "companion.app.mesh_adapter",  # H5/H4: the agent's mesh
+    "companion.mesh",       # H4: the mesh
+    "companion.sim.metrics",  # H1: evaluate_trajectory, summarize
+)
+
+
+def missing_pieces(modules=STACK) -> list[str]:
+    missing = []
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except ImportError as exc:
+            missing.append(f"{name} ({exc})")
+    return missing
+
+
+def require_stack(*extra: str) -> None:
+    missing = missing_pieces(STACK + extra)
+    if missing:
+        pytest.skip("not landed yet: " + "; ".join(missing))
+
+
+def report(name: str, **numbers) -> None:
+    """Print a measurement (shown with -s / in -ra output) and append it to the JSON-lines
+    file named by $SWARM_TEST_REPORT, if set, so that a run's numbers can be quoted."""
+    line = {"test": name, **numbers}
+    print(f"\n[measured] {json.dumps(line, default=float)}")
+    path = os.environ.get("SWARM_TEST_REPORT")
+    if path:
+        with open(path, "a", encoding="utf-8") as f:
+            f.write(json.dumps(line, default=float) + "\n")
+
+
+def failure_context(result) -> str:
+    """What to read when a flight test fails: phases, exit codes, last lines of each log."""
+    out = [f"exit {result.exit_code}, error {result.error!r}, run dir {result.run_dir}",
+           f"agent exit codes {result.agent_exit_codes}, sitl {result.sitl_exit_code}",
+           f"phases {result.phases}"]
+    for name, path in sorted(result.logs.items()):
+        try:
+            lines = Path(path).read_text(errors="replace").splitlines()[-12:]
+        except OSError:
+            lines = ["(no log)"]
+        out.append(f"--- {name}\n" + "\n".join(lines))
+    return "\n".join(out)
