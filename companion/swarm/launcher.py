@@ -178,7 +178,7 @@ def natnet_from_ready(ready: dict[str, Any], count: int) -> dict[str, Any] | Non
     """The NatNet settings agents need, from the SITL ready line's "natnet" entry.
 
     Vehicle i's rigid body: the `rigid_bodies` entry with `"vehicle": i`, else
-    `vehicles[i]["rigid_body_id"]`, else id i + 1."""
+    `vehicles[i]["mocap_id"]` (H3's ready line), else id i + 1."""
     nat = ready.get("natnet")
     if not nat:
         return None
@@ -189,7 +189,7 @@ def natnet_from_ready(ready: dict[str, Any], count: int) -> dict[str, Any] | Non
     for i in range(count):
         rid = by_vehicle.get(i)
         if rid is None and i < len(vehicles):
-            rid = vehicles[i].get("rigid_body_id")
+            rid = vehicles[i].get("mocap_id", vehicles[i].get("rigid_body_id"))
         ids.append(int(rid) if rid is not None else i + 1)
     return {
         "command_port": nat.get("command_port"),

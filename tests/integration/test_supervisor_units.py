@@ -427,7 +427,7 @@ def test_natnet_settings_from_the_ready_line():
     from companion.swarm.launcher import natnet_from_ready
 
     assert natnet_from_ready({"natnet": None, "vehicles": []}, 2) is None
-    ready = {"vehicles": [{"index": 0}, {"index": 1, "rigid_body_id": 7}, {"index": 2}],
+    ready = {"vehicles": [{"index": 0}, {"index": 1, "mocap_id": 7}, {"index": 2}],
              "natnet": {"command_port": 1, "data_port": 2, "multicast_group": None,
                         "rigid_bodies": [{"id": 11, "name": "V1", "vehicle": 0},
                                          {"id": 50, "name": "obstacle-0"}]}}
