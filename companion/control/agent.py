@@ -6,6 +6,7 @@ no second implementation of any equation.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,20 +87,23 @@ class AgentController:
         return dict(self._table)
 
     def step(self, t: float, position, signal: float, neighbours: NeighbourObs,
-             obstacle_positions=None, obstacle_ids=None, boundary_on: bool = True) -> AgentCommand:
+             obstacle_positions=None, obstacle_ids=None, boundary_on: bool = True,
+             u_extra=None) -> AgentCommand:
         """One control tick.
 
         t: seconds since mission start (rotating formation [24]); position: (2,) [m, world];
         signal: own measured J; neighbours: NeighbourObs; obstacle_positions (M, 2) [m, world]
         and obstacle_ids (M,) int: obstacles sensed now (the caller senses within kappa; entries
-        beyond kappa are deleted by [12] here too). Raises ValueError on non-finite or
+        beyond kappa are deleted by [12] here too). boundary_on: False exempts this agent from
+        boundary avoidance. u_extra: optional (2,) velocity [m/s] added before the clamp (a
+        reference path, 3.2.1.3). Raises ValueError on non-finite or
         malformed input (never commands a NaN).
         """
         pos = np.asarray(position, dtype=float).reshape(-1)
-        if pos.shape != (2,) or not np.all(np.isfinite(pos)):
+        if pos.shape != (2,) or not np.isfinite(pos).all():
             raise ValueError(f"position must be 2 finite numbers [m], got {position!r}")
         J = float(signal)
-        if not np.isfinite(J):
+        if not math.isfinite(J):
             raise ValueError(f"signal must be finite, got {signal!r}")
         n = self.n
         nb_pos = np.asarray(neighbours.positions, dtype=float).reshape(-1, 2)
@@ -108,63 +112,61 @@ class AgentController:
         k = nb_pos.shape[0]
         if nb_sig.shape[0] != k or slots.shape[0] != k:
             raise ValueError(f"neighbours: {k} positions, {nb_sig.shape[0]} signals, {slots.shape[0]} slots")
-        if k:
-            if not (np.all(np.isfinite(nb_pos)) and np.all(np.isfinite(nb_sig))):
-                raise ValueError("neighbours: non-finite position or signal")
-            if slots.min() < 0 or slots.max() >= n or np.any(slots == self.slot) or len(set(slots.tolist())) != k:
-                raise ValueError(f"neighbours: slots {slots.tolist()} must be distinct, in 0..{n - 1}, "
-                                 f"and not the own slot {self.slot}")
-        # neighbour rows padded to the whole formation, in slot order (same layout as the simulator)
-        nb_x = np.zeros((n, 1))
-        nb_y = np.zeros((n, 1))
-        nb_v = np.zeros((n, 1))
+        # neighbour rows padded to the whole formation, in slot order (the simulator's layout)
+        nb = np.zeros((3, n, 1))
         mask = np.zeros((n, 1))
         if k:
-            nb_x[slots, 0] = nb_pos[:, 0]
-            nb_y[slots, 0] = nb_pos[:, 1]
-            nb_v[slots, 0] = nb_sig
+            if not (np.isfinite(nb_pos).all() and np.isfinite(nb_sig).all()):
+                raise ValueError("neighbours: non-finite position or signal")
+            if slots.min() < 0 or slots.max() >= n or (slots == self.slot).any() or len(set(slots.tolist())) != k:
+                raise ValueError(f"neighbours: slots {slots.tolist()} must be distinct, in 0..{n - 1}, "
+                                 f"and not the own slot {self.slot}")
+            nb[:2, slots, 0] = nb_pos.T
+            nb[2, slots, 0] = nb_sig
             mask[slots, 0] = 1.0
-        F = rotated_offsets(self.offsets, self.params.omega, float(t))
-        fx = F[:, 0:1]
-        fy = F[:, 1:2]
-        x = pos[0:1]
-        y = pos[1:2]
+        F = rotated_offsets(self.offsets, self.params.omega, float(t)).T  # (2, N)
+        p1 = pos.reshape(2, 1)
         # obstacle table aligned with what is sensed now
         if obstacle_positions is None:
             obs = np.zeros((0, 2))
         else:
             obs = np.asarray(obstacle_positions, dtype=float).reshape(-1, 2)
-        ids = (np.arange(obs.shape[0]) if obstacle_ids is None
-               else np.asarray(obstacle_ids).reshape(-1).astype(int))
-        if ids.shape[0] != obs.shape[0]:
-            raise ValueError(f"{obs.shape[0]} obstacle positions but {ids.shape[0]} ids")
-        if not np.all(np.isfinite(obs)):
-            raise ValueError("obstacle_positions must be finite")
         m = obs.shape[0]
-        entries = [self._table.get(int(i), (0, 1.0, 0.0)) for i in ids]
-        ob_mode = np.array([[e[0]] for e in entries], dtype=np.int8).reshape(m, 1)
-        ob_cos = np.array([[e[1]] for e in entries], dtype=float).reshape(m, 1)
-        ob_sin = np.array([[e[2]] for e in entries], dtype=float).reshape(m, 1)
-        ob_px = x - obs[:, 0:1]
-        ob_py = y - obs[:, 1:2]
-        r = self._law.step(self._state, x, y, np.array([J]), F[self.slot, 0:1], F[self.slot, 1:2],
-                           nb_x, nb_y, nb_v, mask, fx, fy, ob_px, ob_py, ob_mode, ob_cos, ob_sin,
-                           boundary_on)
+        ids = (list(range(m)) if obstacle_ids is None
+               else [int(i) for i in np.asarray(obstacle_ids).reshape(-1)])
+        if len(ids) != m:
+            raise ValueError(f"{m} obstacle positions but {len(ids)} ids")
+        if m and not np.isfinite(obs).all():
+            raise ValueError("obstacle_positions must be finite")
+        table = self._table
+        ob_mode = np.zeros((m, 1), dtype=np.int8)
+        ob_frame = np.zeros((2, m, 1))
+        ob_frame[0] = 1.0
+        for j, i in enumerate(ids):
+            e = table.get(i)
+            if e is not None:
+                ob_mode[j, 0] = e[0]
+                ob_frame[0, j, 0] = e[1]
+                ob_frame[1, j, 0] = e[2]
+        ob_rel = p1[:, None] - obs.T[:, :, None]  # (2, M, 1)
+        r = self._law.step(self._state, p1, np.array([J]), F[:, self.slot:self.slot + 1], nb, mask,
+                           F[:, :, None], ob_rel, ob_mode, ob_frame, boundary_on,
+                           None if u_extra is None else np.asarray(u_extra, dtype=float).reshape(2, 1))
         self.last = r
         modes = r.mode[:, 0].tolist()
-        cs = r.cos[:, 0].tolist()
-        sn = r.sin[:, 0].tolist()
-        self._table = {int(i): (q, c, s) for i, q, c, s in zip(ids.tolist(), modes, cs, sn) if q != 0}
+        cs = r.frame[0, :, 0].tolist()
+        sn = r.frame[1, :, 0].tolist()
+        self._table = {i: (q, c, s) for i, q, c, s in zip(ids, modes, cs, sn) if q != 0}
+        v = r.v[:, 0]
         return AgentCommand(
-            velocity=np.array([r.vx[0], r.vy[0]]),
+            velocity=v,
             shared_signal=float(r.shared[0]),
             J=J,
             J_q=float(r.J_q[0]),
-            gradient=np.array([r.gx[0], r.gy[0]]),
+            gradient=r.g[:, 0],
             gradient_valid=bool(r.gvalid[0]),
             avoiding=bool(r.avoiding[0]),
-            modes=tuple((i, q, float(np.arctan2(s, c))) for i, (q, c, s) in self._table.items()),
-            terms={name: np.array([v[0][0] if np.ndim(v[0]) else v[0], v[1][0] if np.ndim(v[1]) else v[1]])
-                   for name, v in r.terms.items()},
-            in_keepout=bool(np.any(r.in_box)),
+            modes=tuple((i, q, math.atan2(s, c)) for i, (q, c, s) in self._table.items()),
+            terms={name: t[:, 0] for name, t in r.terms.items()},
+            in_keepout=bool(r.in_box.any()),
         )

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from companion.control.layout import sum_rows
+from companion.control.layout import sum_items
 
 FORMATION_KINDS = ("circle", "asymmetric4", "rotating_circle", "list")
 
@@ -52,16 +52,13 @@ def rotated_offsets(offsets: np.ndarray, omega: float, t: float) -> np.ndarray:
     return np.stack([c * x - s * y, s * x + c * y], axis=-1)
 
 
-def formation_velocity(beta, ex, ey, nb_ex, nb_ey, nb_mask):
+def formation_velocity(beta, e, nb_e, nb_mask, nbatch: int):
     """[9] u_f = -beta sum_{j in N_i} ((r_i - F_i) - (r_j - F_j)) over the ACTUAL neighbours.
 
-    ex, ey: own r_i - F_i (*b) [m]; nb_ex, nb_ey: neighbours' r_j - F_j (K, *b); nb_mask (K, *b)
-    1 for a neighbour heard, 0 otherwise. beta [1/s] may be an array (*b) (switching).
-    Returns (ux, uy) [m/s].
+    e: own r_i - F_i (2, *b) [m]; nb_e: neighbours' r_j - F_j (2, K, *b); nb_mask (K, *b) 1 for a
+    neighbour heard, 0 otherwise; beta [1/s] scalar or (*b) (switching). Returns (2, *b) [m/s].
     """
-    ux = -beta * sum_rows(nb_mask * (ex - nb_ex))
-    uy = -beta * sum_rows(nb_mask * (ey - nb_ey))
-    return ux, uy
+    return -beta * sum_items(nb_mask * (e[:, None] - nb_e), nbatch)
 
 
 def switched_gain(beta: float, avoiding: np.ndarray, mode: str) -> np.ndarray:
@@ -72,6 +69,9 @@ def switched_gain(beta: float, avoiding: np.ndarray, mode: str) -> np.ndarray:
     return beta * ~np.asarray(avoiding, bool)
 
 
-def goto_velocity(gain: float, x, y, goal: tuple[float, float]):
-    """3.3: the term that holds the rotating formation's centre on a point: gain (goal - r_i)."""
-    return gain * (goal[0] - x), gain * (goal[1] - y)
+def goto_velocity(gain: float, pos, goal: tuple[float, float]):
+    """3.3: the term that holds the rotating formation's centre on a point: gain (goal - r_i),
+    pos (2, *b) [m] -> (2, *b) [m/s]. (Literal reading: each agent is pulled toward the point
+    itself, so the circle traced is smaller than A0, as Figure 24 shows.)"""
+    g = np.asarray(goal, dtype=float).reshape((2,) + (1,) * (np.ndim(pos) - 1))
+    return gain * (g - pos)

@@ -1,7 +1,7 @@
 """Distributed least-squares gradient estimate (2.2, [5]-[8]) with own-sample memory (2.2.1),
 the degeneracy indicator of [13] and the normalisation strategies of 2.2.2.
 
-Layout: see ``companion.control.layout`` (rows leading, batch trailing).
+Layout: ``companion.control.layout`` (items before batch, batch trailing).
 """
 
 from __future__ import annotations
@@ -10,53 +10,54 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.control.layout import safe_norm, sum_rows
+from companion.control.layout import sum_items
 
 
-def ls_moments(dx, dy, db, weight):
-    """Sums of one block of least-squares rows: (a, b, c, p, q) with R^T R = [[a, b], [b, c]]
-    and R^T b = [p, q]. dx, dy: rows of R, ``r_j - r_i`` [m], shape (K, *b); db: ``J_j - J_i``
-    (K, *b); weight: 1 for a row that exists, 0 for padding."""
-    wdx = weight * dx
-    wdy = weight * dy
-    return (sum_rows(wdx * dx), sum_rows(wdx * dy), sum_rows(wdy * dy),
-            sum_rows(wdx * db), sum_rows(wdy * db))
+def ls_moments(rows: np.ndarray, weight: np.ndarray, nbatch: int) -> np.ndarray:
+    """Sums of least-squares rows. rows: (3, K, *b) = (r_j - r_i [m] x, y, J_j - J_i);
+    weight: (K, *b) 1 for a row that exists, 0 for padding. Returns S (2, 3, *b) with
+    R^T R = [[S00, S01], [S01, S11]] and R^T b = [S02, S12]."""
+    w = rows[:2] * weight  # (2, K, *b)
+    prod = w[:, None] * rows[None]  # (2, 3, K, *b)
+    return sum_items(prod, nbatch)
 
 
-def solve_moments(a, b, c, p, q, degeneracy_tol: float):
-    """[8] g = (R^T R)^-1 R^T b from the moments, with the indicator I of [13]: valid where the
+def solve_moments(S: np.ndarray, degeneracy_tol: float):
+    """[8] g = (R^T R)^-1 R^T b from the sums, with the indicator I of [13]: valid where the
     smallest eigenvalue of R^T R exceeds ``degeneracy_tol`` [m^2] (fewer than d + 1 = 3
-    independent points, or collinear ones, are degenerate). Invalid elements give g = 0.
-    Returns (gx, gy, valid) [signal units / m]."""
-    half_tr = 0.5 * (a + c)
+    independent points, or collinear ones, are degenerate; the test is on the eigenvalue, not on
+    an exact zero determinant). Invalid elements give g = 0. Returns (g (2, *b), valid (*b))."""
+    a, b, p = S[0, 0], S[0, 1], S[0, 2]
+    c, q = S[1, 1], S[1, 2]
     half_diff = 0.5 * (a - c)
-    lam_min = half_tr - np.sqrt(half_diff * half_diff + b * b)
+    lam_min = 0.5 * (a + c) - np.sqrt(half_diff * half_diff + b * b)
     valid = lam_min > degeneracy_tol
     det = a * c - b * b
     inv = valid / np.where(valid, det, 1.0)
-    gx = (c * p - b * q) * inv
-    gy = (a * q - b * p) * inv
+    g = np.empty((2,) + a.shape)
+    np.multiply(c * p - b * q, inv, out=g[0])
+    np.multiply(a * q - b * p, inv, out=g[1])
     # A finite but absurd signal (|J| ~ 1e300) could still overflow: never hand on a non-finite.
-    ok = np.isfinite(gx) & np.isfinite(gy)
-    if not ok.all():
-        gx = np.where(ok, gx, 0.0)
-        gy = np.where(ok, gy, 0.0)
+    if not np.isfinite(g).all():
+        ok = np.isfinite(g).all(axis=0)
+        g = np.where(ok, g, 0.0)
         valid = valid & ok
-    return gx, gy, valid
+    return g, valid
 
 
-def least_squares_gradient(dx, dy, db, weight, degeneracy_tol: float):
-    """[5]-[8] for one block of rows (see ``ls_moments`` and ``solve_moments``)."""
-    return solve_moments(*ls_moments(dx, dy, db, weight), degeneracy_tol)
+def least_squares_gradient(rows, weight, degeneracy_tol: float):
+    """[5]-[8] for rows (3, K, *b) and weights (K, *b): (g (2, *b), valid (*b))."""
+    rows = np.asarray(rows, dtype=float)
+    return solve_moments(ls_moments(rows, np.asarray(weight, float), rows.ndim - 2), degeneracy_tol)
 
 
-def normalise_gradient(gx, gy, strategy: str, threshold: float):
-    """2.2.2. "never": g; "always": g/|g|; "selective": g/|g| if |g| >= threshold else g
-    (the thesis; discontinuous at the threshold); "saturate": g / max(|g|, threshold)
+def normalise_gradient(g: np.ndarray, strategy: str, threshold: float) -> np.ndarray:
+    """2.2.2 on g (2, *b). "never": g; "always": g/|g|; "selective": g/|g| if |g| >= threshold
+    else g (the thesis; discontinuous at the threshold); "saturate": g / max(|g|, threshold)
     (continuous: unit far away, tapering to 0 at the target)."""
     if strategy == "never":
-        return gx, gy
-    n = safe_norm(gx, gy)
+        return g
+    n = np.hypot(g[0], g[1])
     if strategy == "always":
         s = 1.0 / np.where(n > 0.0, n, 1.0)
     elif strategy == "selective":
@@ -65,53 +66,45 @@ def normalise_gradient(gx, gy, strategy: str, threshold: float):
         s = 1.0 / np.maximum(n, threshold)
     else:
         raise ValueError(f"unknown normalisation {strategy!r}")
-    return gx * s, gy * s
+    return g * s
 
 
 @dataclass
 class SampleMemory:
     """An agent's own last ``size`` samples (2.2.1), a ring buffer per batch element.
 
-    x, y: positions [m, world], value: the signal stored with them (J, or J_q for algorithm 1),
-    used: whether the slot holds a sample; shapes (size, *b). head: next slot to write (*b).
-    last_x, last_y: position of the newest sample (*b); has_last: any sample yet.
+    data: (3, size, *b): x [m], y [m], value (J, or J_q for algorithm 1); used: (size, *b)
+    whether the slot holds a sample; head: next slot to write (*b); last: (2, *b) position of the
+    newest sample; has_last (*b).
     """
 
-    x: np.ndarray
-    y: np.ndarray
-    value: np.ndarray
+    data: np.ndarray
     used: np.ndarray
     head: np.ndarray
-    last_x: np.ndarray
-    last_y: np.ndarray
+    last: np.ndarray
     has_last: np.ndarray
 
     @classmethod
     def empty(cls, size: int, batch: tuple[int, ...]) -> "SampleMemory":
-        z = np.zeros((size, *batch))
-        return cls(z.copy(), z.copy(), z.copy(), np.zeros((size, *batch), bool),
-                   np.zeros(batch, np.int64), np.zeros(batch), np.zeros(batch), np.zeros(batch, bool))
+        return cls(np.zeros((3, size, *batch)), np.zeros((size, *batch)), np.zeros(batch, np.int64),
+                   np.zeros((2, *batch)), np.zeros(batch, bool))
 
     @property
     def size(self) -> int:
-        return self.x.shape[0]
+        return self.data.shape[1]
 
-    def push(self, x, y, value, min_spacing: float) -> np.ndarray:
-        """Store (x, y, value) where the agent moved at least ``min_spacing`` [m] since its
-        newest sample (or has none). Returns the mask of batch elements that stored."""
-        dx = x - self.last_x
-        dy = y - self.last_y
-        store = ~self.has_last | (dx * dx + dy * dy >= min_spacing * min_spacing)
-        if self.size == 0:
+    def push(self, own: np.ndarray, min_spacing: float) -> np.ndarray:
+        """Store own = (x, y, value) (3, *b) where the agent moved at least ``min_spacing`` [m]
+        since its newest sample (or has none yet). Returns the mask of elements that stored."""
+        d = own[:2] - self.last
+        store = ~self.has_last | (d[0] * d[0] + d[1] * d[1] >= min_spacing * min_spacing)
+        if self.size == 0 or not store.any():
             return store
-        for s in range(self.size):
-            here = store & (self.head == s)
-            np.copyto(self.x[s], x, where=here)
-            np.copyto(self.y[s], y, where=here)
-            np.copyto(self.value[s], value, where=here)
-            self.used[s] |= here
-        np.copyto(self.last_x, x, where=store)
-        np.copyto(self.last_y, y, where=store)
+        sel = np.flatnonzero(store)
+        slot = self.head.reshape(-1)[sel]
+        self.data.reshape(3, self.size, -1)[:, slot, sel] = own.reshape(3, -1)[:, sel]
+        self.used.reshape(self.size, -1)[slot, sel] = 1.0
+        self.last.reshape(2, -1)[:, sel] = own[:2].reshape(2, -1)[:, sel]
         self.has_last |= store
-        self.head = np.where(store, (self.head + 1) % self.size, self.head)
+        self.head.reshape(-1)[sel] = (slot + 1) % self.size
         return store

@@ -27,40 +27,36 @@ from companion.control.safety import apply_safety, clamp_speed
 
 @dataclass
 class LawState:
-    """What an agent remembers between ticks (everything but the obstacle table, which the
-    caller keeps: a growing/shrinking dict in flight, a fixed array in the simulator).
-    memory: own samples; gx, gy, gvalid: latest raw gradient estimate (*b)."""
+    """What an agent remembers between ticks (all but the obstacle table, which the caller keeps:
+    a growing/shrinking dict in flight, a fixed array in the simulator).
+    memory: own samples; g (2, *b), gvalid (*b): latest raw gradient estimate."""
 
     memory: SampleMemory
-    gx: np.ndarray
-    gy: np.ndarray
+    g: np.ndarray
     gvalid: np.ndarray
 
     @classmethod
     def initial(cls, params: ControlParams, batch: tuple[int, ...]) -> "LawState":
-        return cls(SampleMemory.empty(params.memory, batch), np.zeros(batch), np.zeros(batch),
+        return cls(SampleMemory.empty(params.memory, batch), np.zeros((2, *batch)),
                    np.zeros(batch, bool))
 
 
 @dataclass
 class StepResult:
-    """Outputs of one tick (*b unless noted), world frame, SI units."""
+    """Outputs of one tick, world frame, SI units; (*b) unless noted."""
 
-    vx: np.ndarray  # commanded velocity [m/s], finite, |v| <= max_speed
-    vy: np.ndarray
+    v: np.ndarray  # (2, *b) commanded velocity [m/s], finite, |v| <= max_speed
     shared: np.ndarray  # what to publish: J_q (algorithm 1) or J (algorithm 2)
     J: np.ndarray
     J_q: np.ndarray  # J + sum of active barrier values
-    gx: np.ndarray  # raw least-squares estimate (before normalisation)
-    gy: np.ndarray
+    g: np.ndarray  # (2, *b) raw least-squares estimate (before normalisation)
     gvalid: np.ndarray
     avoiding: np.ndarray
     mode: np.ndarray  # (M, *b) obstacle entries after the jump map (0 = deleted)
-    cos: np.ndarray  # (M, *b) box frames
-    sin: np.ndarray
+    frame: np.ndarray  # (2, M, *b) box frames (cos, sin)
     barrier: np.ndarray  # (M, *b)
     in_box: np.ndarray  # (M, *b)
-    terms: dict = field(default_factory=dict)  # name -> (x, y) velocity terms [m/s]
+    terms: dict = field(default_factory=dict)  # name -> (2, *b) velocity term [m/s]
 
 
 class Law:
@@ -73,50 +69,63 @@ class Law:
         self.x_end = segment_end(params.kappa, params.h, params.rho)
         self.scale_by_signal = params.algorithm == 1 and params.signal_scaling
 
-    def step(self, state: LawState, x, y, J, fx, fy, nb_x, nb_y, nb_val, nb_mask, nb_fx, nb_fy,
-             ob_px, ob_py, ob_mode, ob_cos, ob_sin, boundary_on=True) -> StepResult:
-        """One tick. Own: x, y [m], J, formation offset fx, fy (F_i at this time) (*b).
-        Neighbour slots (K, *b): positions nb_x, nb_y, shared values nb_val, mask nb_mask (1 if
-        heard), their offsets nb_fx, nb_fy. Obstacles (M, *b): ob_px, ob_py = r - c [m], and the
-        entries' mode / box frame from the previous tick (mode 0: none). Mutates ``state``."""
+    def step(self, state: LawState, pos, J, F, nb, nb_mask, nb_F, ob_rel, ob_mode, ob_frame,
+             boundary_on=True, u_extra=None) -> StepResult:
+        """One tick for a batch ``b``. Mutates ``state``.
+
+        pos (2, *b) own position [m]; J (*b) own measured signal; F (2, *b) own formation offset
+        now (F_i(t)); nb (3, K, *b) neighbour slots: x, y [m], shared value; nb_mask (K, *b) 1 if
+        heard; nb_F (2, K, *b) their offsets; ob_rel (2, M, *b) r - c per obstacle [m];
+        ob_mode (M, *b), ob_frame (2, M, *b) the entries from the previous tick (mode 0: none);
+        boundary_on: bool or (*b) mask of agents applying boundary avoidance.
+        u_extra: optional (2, *b) velocity [m/s] added before the clamp (a reference path to
+        follow, as in the boundary tests of 3.2.1.3).
+        """
         p = self.params
-        av = avoid(ob_px, ob_py, ob_mode, ob_cos, ob_sin, J, state.gx, state.gy, state.gvalid,
-                   kappa=p.kappa, h=p.h, mu=p.mu, x_end=self.x_end, barrier=self.barrier,
+        nbatch = J.ndim
+        av = avoid(ob_rel, ob_mode, ob_frame, J, state.g, state.gvalid, kappa=p.kappa, h=p.h,
+                   mu=p.mu, x_end=self.x_end, barrier=self.barrier,
                    scale_by_signal=self.scale_by_signal, repulsion_limit=p.repulsion_limit,
                    tangential_gain=p.tangential_gain, want_repulsion=p.algorithm == 2)
         J_q = J + av.barrier_sum
-        own = J_q if p.algorithm == 1 else J
+        shared = J_q if p.algorithm == 1 else J
+        own = np.empty((3,) + J.shape)  # (x, y, shared value)
+        own[:2] = pos
+        own[2] = shared
         # least squares over neighbours' latest shared samples and own memory ([5]-[8], 2.2.1)
-        m = ls_moments(nb_x - x, nb_y - y, nb_val - own, nb_mask)
         mem = state.memory
+        rows = nb - own[:, None]
+        weight = nb_mask
         if mem.size:
-            mm = ls_moments(mem.x - x, mem.y - y, mem.value - own, mem.used)
-            m = tuple(a + b for a, b in zip(m, mm))
-        gx, gy, gvalid = solve_moments(*m, p.degeneracy_tol)
-        nx, ny = normalise_gradient(gx, gy, p.normalisation, p.norm_threshold)
-        ugx = p.alpha * nx  # [13] with ascent (J has its maximum at the target); I via gvalid
-        ugy = p.alpha * ny
+            full = (rows.shape[1],) + J.shape
+            if rows.shape[1:] != full:
+                rows = np.broadcast_to(rows, (3,) + full)
+            if weight.shape != full:
+                weight = np.broadcast_to(weight, full)
+            rows = np.concatenate([rows, mem.data - own[:, None]], axis=1)
+            weight = np.concatenate([weight, mem.used], axis=0)
+        g, gvalid = solve_moments(ls_moments(rows, weight, nbatch), p.degeneracy_tol)
+        u_g = p.alpha * normalise_gradient(g, p.normalisation, p.norm_threshold)  # [13], ascent
         # formation over the actual neighbours, switched off while avoiding (2.3.2)
         beta = switched_gain(p.beta, av.avoiding, p.formation_switching)
-        ufx, ufy = formation_velocity(beta, x - fx, y - fy, nb_x - nb_fx, nb_y - nb_fy, nb_mask)
-        ux = ufx + ugx
-        uy = ufy + ugy
-        terms = {"formation": (ufx, ufy), "gradient": (ugx, ugy)}
+        u_f = formation_velocity(beta, pos - F, nb[:2] - nb_F, nb_mask, nbatch)
+        u = u_f + u_g
+        terms = {"formation": u_f, "gradient": u_g, "avoidance": av.eta}
         if p.goal is not None:
-            gox, goy = goto_velocity(p.goal_gain, x, y, p.goal)
-            ux = ux + gox
-            uy = uy + goy
-            terms["goto"] = (gox, goy)
+            u_goto = goto_velocity(p.goal_gain, pos, p.goal)
+            u = u + u_goto
+            terms["goto"] = u_goto
         if p.algorithm == 2:
-            ux = ux + av.eta_x
-            uy = uy + av.eta_y
-        terms["avoidance"] = (av.eta_x, av.eta_y)
-        ux, uy = clamp_speed(ux, uy, p.max_speed)
-        sx, sy = apply_safety(p.safety, x, y, ux, uy, x - nb_x, y - nb_y, nb_mask, boundary_on)
-        vx, vy = clamp_speed(sx, sy, p.max_speed)
-        terms["safety"] = (vx - ux, vy - uy)
-        mem.push(x, y, own, p.min_sample_spacing)
-        state.gx, state.gy, state.gvalid = gx, gy, gvalid
-        return StepResult(vx=vx, vy=vy, shared=own, J=J, J_q=J_q, gx=gx, gy=gy, gvalid=gvalid,
-                          avoiding=av.avoiding, mode=av.mode, cos=av.cos, sin=av.sin,
-                          barrier=av.barrier, in_box=av.in_box, terms=terms)
+            u = u + av.eta  # [19] v = u_T + eta
+        if u_extra is not None:
+            u = u + u_extra
+            terms["reference"] = u_extra
+        u = clamp_speed(u, p.max_speed)
+        v = clamp_speed(apply_safety(p.safety, pos, u, pos[:, None] - nb[:2], nb_mask, nbatch,
+                                     boundary_on), p.max_speed)
+        terms["safety"] = v - u
+        mem.push(own, p.min_sample_spacing)
+        state.g, state.gvalid = g, gvalid
+        return StepResult(v=v, shared=shared, J=J, J_q=J_q, g=g, gvalid=gvalid,
+                          avoiding=av.avoiding, mode=av.mode, frame=av.frame, barrier=av.barrier,
+                          in_box=av.in_box, terms=terms)

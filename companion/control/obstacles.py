@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.control.layout import sum_rows
+from companion.control.layout import sum_items
 
 
 def segment_end(kappa: float, h: float, rho: float) -> float:
@@ -34,104 +34,84 @@ def segment_end(kappa: float, h: float, rho: float) -> float:
     return -math.sqrt(reach * reach - h * h)
 
 
-def sensed(px, py, kappa: float) -> np.ndarray:
-    """Within the detection radius: |r - c| <= kappa. px, py = r - c [m]. The simulator's
+def sensed(rel, kappa: float) -> np.ndarray:
+    """Within the detection radius: |r - c| <= kappa; rel = r - c (2, ...) [m]. The simulator's
     sensing calls this same function, so the controller and the world agree exactly."""
-    return px * px + py * py <= kappa * kappa
+    return rel[0] * rel[0] + rel[1] * rel[1] <= kappa * kappa
 
 
-def detection_frame(px, py, gx, gy, gvalid):
-    """2.3.4: box frame (cos, sin) of x' at detection: the gradient direction when the estimate
-    is valid and non-zero, else the direction from the agent to the obstacle (-p), else +x."""
-    gn = np.hypot(gx, gy)
+def detection_frame(rel, g, gvalid):
+    """2.3.4: box frame (cos, sin) (2, M, *b) of x' at detection: the direction of the gradient
+    estimate g (2, *b) when valid and non-zero, else the direction from the agent to the
+    obstacle (-rel), else +x."""
+    gn = np.hypot(g[0], g[1])
     use_g = gvalid & (gn > 0.0)
-    pn = np.hypot(px, py)
-    ox = np.where(pn > 0.0, -px / np.where(pn > 0.0, pn, 1.0), 1.0)
-    oy = np.where(pn > 0.0, -py / np.where(pn > 0.0, pn, 1.0), 0.0)
-    gns = np.where(use_g, gn, 1.0)
-    return np.where(use_g, gx / gns, ox), np.where(use_g, gy / gns, oy)
+    pn = np.hypot(rel[0], rel[1])
+    to_obs = -rel / np.where(pn > 0.0, pn, 1.0)
+    to_obs[0] = np.where(pn > 0.0, to_obs[0], 1.0)
+    g_unit = g / np.where(use_g, gn, 1.0)
+    return np.where(use_g, g_unit[:, None], to_obs)
 
 
 @dataclass
-class ObstacleGeometry:
-    """Per obstacle and batch element, in the box frame: squared distances to the two modes'
-    barrier sets, their validity, and the unit vectors (box frame) from the nearest barrier
-    point to the agent."""
+class BoxGeometry:
+    """Per obstacle (M, *b), in the box frame: u, w = agent's coordinates (x', y'); z (2, M, *b)
+    squared distance to the barrier set of mode 1 and mode 2; valid (2, M, *b) r in O_1, O_2;
+    in_box; seg (2, M, *b): the nearest barrier point is on the mode's edge segment."""
 
     u: np.ndarray
     w: np.ndarray
-    z1: np.ndarray
-    z2: np.ndarray
-    valid1: np.ndarray
-    valid2: np.ndarray
+    z: np.ndarray
+    valid: np.ndarray
     in_box: np.ndarray
-    n1u: np.ndarray
-    n1w: np.ndarray
-    n2u: np.ndarray
-    n2w: np.ndarray
+    seg: np.ndarray
+    eu: np.ndarray  # u minus its projection on the segments' span
+    ew: np.ndarray  # (2, M, *b): w - h, w + h
 
 
-def box_geometry(px, py, cs, sn, h: float, x_end: float) -> ObstacleGeometry:
-    """Distances from the agent (r - c = (px, py)) to each mode's barrier set, frame (cs, sn)."""
-    u = cs * px + sn * py
-    w = -sn * px + cs * py
+def box_geometry(rel, frame, h: float, x_end: float) -> BoxGeometry:
+    """Distances from the agent (rel = r - c) to both modes' barrier sets in box frame ``frame``."""
+    cs, sn = frame[0], frame[1]
+    u = cs * rel[0] + sn * rel[1]
+    w = cs * rel[1] - sn * rel[0]
     au = np.abs(u)
     aw = np.abs(w)
-    su = np.where(u >= 0.0, 1.0, -1.0)
-    sw = np.where(w >= 0.0, 1.0, -1.0)
     du = np.maximum(au - h, 0.0)
     dw = np.maximum(aw - h, 0.0)
     z_box = du * du + dw * dw
     in_box = (au <= h) & (aw <= h)
-    # outward vector from the box: to the nearest point outside; inside: the nearest face's normal
-    face_u = (h - au) <= (h - aw)
-    bu = np.where(in_box, np.where(face_u, su, 0.0), su * du)
-    bw = np.where(in_box, np.where(face_u, 0.0, sw), sw * dw)
-    # the two edge segments y' = +h (mode 1) and y' = -h (mode 2), x' in [x_end, -h]
+    # the edge segments y' = +h (mode 1) and y' = -h (mode 2), x' in [x_end, -h]
     eu = u - np.minimum(np.maximum(u, x_end), -h)
-    e1w = w - h
-    e2w = w + h
-    eu2 = eu * eu
-    z_s1 = eu2 + e1w * e1w
-    z_s2 = eu2 + e2w * e2w
-    seg1 = z_s1 < z_box
-    seg2 = z_s2 < z_box
-    z1 = np.where(seg1, z_s1, z_box)
-    z2 = np.where(seg2, z_s2, z_box)
-    v1u = np.where(seg1, eu, bu)
-    v1w = np.where(seg1, e1w, bw)
-    v2u = np.where(seg2, eu, bu)
-    v2w = np.where(seg2, e2w, bw)
-    n1 = np.hypot(v1u, v1w)
-    n2 = np.hypot(v2u, v2w)
-    n1 = np.where(n1 > 0.0, n1, 1.0)
-    n2 = np.where(n2 > 0.0, n2, 1.0)
+    ew = np.empty((2,) + w.shape)
+    np.subtract(w, h, out=ew[0])
+    np.add(w, h, out=ew[1])
+    z_seg = eu * eu + ew * ew
+    seg = z_seg < z_box
+    z = np.where(seg, z_seg, z_box)
     behind = u < -h
-    return ObstacleGeometry(
-        u=u, w=w, z1=z1, z2=z2,
-        valid1=~(behind & (w > h)), valid2=~(behind & (w < -h)), in_box=in_box,
-        n1u=v1u / n1, n1w=v1w / n1, n2u=v2u / n2, n2w=v2w / n2,
-    )
+    valid = np.empty((2,) + u.shape, bool)
+    np.greater(w, h, out=valid[0])
+    np.less(w, -h, out=valid[1])
+    valid &= behind
+    np.logical_not(valid, out=valid)
+    return BoxGeometry(u=u, w=w, z=z, valid=valid, in_box=in_box, seg=seg, eu=eu, ew=ew)
 
 
-def jump_map(mode, is_sensed, valid1, valid2, Jq1, Jq2, mu: float):
+def jump_map(mode, is_sensed, valid, Jq, mu: float):
     """[12] as DESIGN reads it, for each obstacle entry (mode 0 = no entry):
     - not sensed (|r - c| > kappa): 0 (the entry is deleted);
     - newly sensed (mode 0): 1 if r in O_1 else 2;
     - q in {1, 2}: 3 - q if r in O_{3-q} and |J_{3-q}| < mu |J_q| (hysteresis: the other mode
-      must be clearly cheaper; strict so that J = 0 with no barrier never toggles);
+      must be clearly cheaper; strict, so that J = 0 with no barrier never toggles);
     - otherwise q.
-    Jq1, Jq2: the signal augmented with this obstacle's barrier in mode 1 / 2.
+    valid (2, M, *b): r in O_1, r in O_2; Jq (2, M, *b): J augmented with this obstacle's barrier
+    in mode 1, mode 2.
     """
-    mode = np.asarray(mode)
-    new_mode = np.where(valid1, 1, 2)
-    cur1 = mode == 1
-    a1 = np.abs(Jq1)
-    a2 = np.abs(Jq2)
-    to2 = cur1 & valid2 & (a2 < mu * a1)
-    to1 = (mode == 2) & valid1 & (a1 < mu * a2)
-    kept = np.where(to2, 2, np.where(to1, 1, mode))
-    out = np.where(mode == 0, new_mode, kept)
+    a = np.abs(Jq)
+    to2 = (mode == 1) & valid[1] & (a[1] < mu * a[0])
+    to1 = (mode == 2) & valid[0] & (a[0] < mu * a[1])
+    out = np.where(to2, 2, np.where(to1, 1, mode))
+    out = np.where(mode == 0, np.where(valid[0], 1, 2), out)
     return np.where(is_sensed, out, 0).astype(np.int8)
 
 
@@ -147,61 +127,68 @@ class AvoidanceResult:
     """One tick of avoidance for every obstacle entry (M, *b) and its sums (*b)."""
 
     mode: np.ndarray  # (M, *b) int8: 0 none (deleted), 1, 2
-    cos: np.ndarray  # box frame of each entry (M, *b)
-    sin: np.ndarray
+    frame: np.ndarray  # (2, M, *b) cos, sin of each entry's box frame
     barrier: np.ndarray  # B of the active mode (M, *b) (<= 0)
     in_box: np.ndarray  # (M, *b) inside the keep-out box
     barrier_sum: np.ndarray  # sum_k B_k (*b): J_q = J + barrier_sum
     avoiding: np.ndarray  # any B_k != 0 (*b)
-    eta_x: np.ndarray  # algorithm 2's repulsion [m/s] (*b), world frame
-    eta_y: np.ndarray
+    eta: np.ndarray  # algorithm 2's repulsion (2, *b) [m/s], world frame
 
 
-def avoid(px, py, mode, cs, sn, J, gx_prev, gy_prev, gvalid_prev, *, kappa, h, mu, x_end,
-          barrier, scale_by_signal: bool, repulsion_limit: float, tangential_gain: float,
+def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barrier,
+          scale_by_signal: bool, repulsion_limit: float, tangential_gain: float,
           want_repulsion: bool) -> AvoidanceResult:
-    """Update every obstacle entry and compute its barrier value and repulsion.
+    """Update every obstacle entry, compute its barrier value and algorithm 2's repulsion.
 
-    px, py: r - c for each obstacle (M, *b) [m, world]; mode, cs, sn: the entries' mode and box
-    frame from the previous tick (mode 0: no entry yet); J: raw measured signal (*b);
-    gx_prev, gy_prev, gvalid_prev: the agent's latest gradient estimate (frame at detection).
-    barrier: ``make_barrier(...)`` callable; scale_by_signal: apply [17] (algorithm 1).
-    Algorithm 2's repulsion (DESIGN section 2 and traps (a)): per obstacle
-    S(|B|) (n + tangential_gain * t) with n the unit vector from the nearest barrier point to
-    the agent and t the component, perpendicular to n, of the side the mode passes on.
+    rel: r - c per obstacle (2, M, *b) [m, world]; mode (M, *b), frame (2, M, *b): the entries
+    from the previous tick (mode 0: no entry yet); J: raw measured signal (*b); g_prev (2, *b),
+    gvalid_prev (*b): the agent's latest gradient estimate (frame at detection, 2.3.4).
+    barrier: ``make_barrier(...)``; scale_by_signal: apply [17] (algorithm 1).
+    Algorithm 2's repulsion, per obstacle: S(|B|) (n + tangential_gain t), n the unit vector
+    from the nearest barrier point to the agent ([18] with the sign the right way), t the part
+    of the mode's passing side perpendicular to n (DESIGN trap (a): the mode decides the side),
+    S a smooth saturation at ``repulsion_limit`` [m/s] (Figure 48: not bang-bang).
     """
-    is_sensed = sensed(px, py, kappa)
+    nbatch = J.ndim
+    is_sensed = sensed(rel, kappa)
     is_new = is_sensed & (mode == 0)
-    if np.any(is_new):
-        fc, fs = detection_frame(px, py, gx_prev, gy_prev, gvalid_prev)
-        cs = np.where(is_new, fc, cs)
-        sn = np.where(is_new, fs, sn)
-    geo = box_geometry(px, py, cs, sn, h, x_end)
-    Js = J if scale_by_signal else None
-    B1 = barrier(geo.z1, Js)
-    B2 = barrier(geo.z2, Js)
-    new_mode = jump_map(mode, is_sensed, geo.valid1, geo.valid2, J + B1, J + B2, mu)
+    if is_new.any():
+        frame = np.where(is_new, detection_frame(rel, g_prev, gvalid_prev), frame)
+    geo = box_geometry(rel, frame, h, x_end)
+    B12 = barrier(geo.z, J if scale_by_signal else None)  # (2, M, *b)
+    new_mode = jump_map(mode, is_sensed, geo.valid, J + B12, mu)
     m1 = new_mode == 1
-    m2 = new_mode == 2
-    B = np.where(m1, B1, np.where(m2, B2, 0.0))
-    active = B < 0.0
-    b_sum = sum_rows(B)
-    avoiding = np.any(active, axis=0) if B.shape[0] else np.zeros(np.shape(J), bool)
-    if want_repulsion and B.shape[0]:
-        nu = np.where(m1, geo.n1u, geo.n2u)
-        nw = np.where(m1, geo.n1w, geo.n2w)
-        side = np.where(m1, -1.0, 1.0)  # mode 1 passes on -y', mode 2 on +y'
-        tu = -side * nw * nu  # side - (side . n) n, side = (0, side) in the box frame
-        tw = side * (1.0 - nw * nw)
+    B = np.where(m1, B12[0], np.where(new_mode == 2, B12[1], 0.0))
+    b_sum = sum_items(B, nbatch)
+    avoiding = (B < 0.0).any(axis=0) if B.shape[0] else np.zeros(J.shape, bool)
+    if want_repulsion and B.shape[0] and avoiding.any():
+        m2 = ~m1
+        seg = np.where(m1, geo.seg[0], geo.seg[1])
+        # vector from the nearest barrier point to the agent, box frame
+        u, w = geo.u, geo.w
+        au, aw = np.abs(u), np.abs(w)
+        su = np.where(u >= 0.0, 1.0, -1.0)
+        sw = np.where(w >= 0.0, 1.0, -1.0)
+        face_u = au >= aw  # inside the box: leave by the nearest face
+        bu = np.where(geo.in_box, su * face_u, su * np.maximum(au - h, 0.0))
+        bw = np.where(geo.in_box, sw * ~face_u, sw * np.maximum(aw - h, 0.0))
+        vu = np.where(seg, geo.eu, bu)
+        vw = np.where(seg, w - h + 2.0 * h * m2, bw)  # segment of mode 1 at y' = +h, mode 2 at -h
+        vn = np.hypot(vu, vw)
+        vn = vn + (vn == 0.0)
+        nu = vu / vn
+        nw = vw / vn
         mag = smooth_saturation(-B, repulsion_limit)
-        lu = mag * (nu + tangential_gain * tu)
-        lw = mag * (nw + tangential_gain * tw)
-        ex = sum_rows(cs * lu - sn * lw)
-        ey = sum_rows(sn * lu + cs * lw)
+        tg = tangential_gain * (2.0 * m2 - 1.0)  # mode 1 passes on -y', mode 2 on +y'
+        lu = mag * (nu - tg * nw * nu)  # |B| (n + tangential_gain (side - (side . n) n))
+        lw = mag * (nw + tg * (1.0 - nw * nw))
+        cs, sn = frame[0], frame[1]
+        eta = np.empty((2,) + J.shape)
+        eta[0] = sum_items(cs * lu - sn * lw, nbatch)
+        eta[1] = sum_items(sn * lu + cs * lw, nbatch)
     else:
-        ex = np.zeros(np.shape(J))
-        ey = np.zeros(np.shape(J))
+        eta = np.zeros((2,) + J.shape)
     keep = new_mode != 0
-    return AvoidanceResult(mode=new_mode, cos=np.where(keep, cs, 1.0), sin=np.where(keep, sn, 0.0),
-                           barrier=B, in_box=geo.in_box & keep, barrier_sum=b_sum, avoiding=avoiding,
-                           eta_x=ex, eta_y=ey)
+    frame = np.where(keep, frame, np.array([1.0, 0.0]).reshape((2,) + (1,) * (frame.ndim - 1)))
+    return AvoidanceResult(mode=new_mode, frame=frame, barrier=B, in_box=geo.in_box & keep,
+                           barrier_sum=b_sum, avoiding=avoiding, eta=eta)

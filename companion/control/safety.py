@@ -10,18 +10,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.control.layout import sum_rows
+from companion.control.layout import sum_items
 
 
-def clamp_speed(vx, vy, max_speed: float):
-    """Scale (vx, vy) down to at most ``max_speed`` [m/s]; non-finite components become 0."""
-    ok = np.isfinite(vx) & np.isfinite(vy)
-    if not ok.all():
-        vx = np.where(ok, vx, 0.0)
-        vy = np.where(ok, vy, 0.0)
-    n = np.hypot(vx, vy)
-    s = np.minimum(1.0, max_speed / np.maximum(n, 1e-300))
-    return vx * s, vy * s
+def clamp_speed(v: np.ndarray, max_speed: float) -> np.ndarray:
+    """Scale v (2, *b) [m/s] down to at most ``max_speed``; a non-finite vector becomes 0."""
+    if not np.isfinite(v).all():
+        v = np.where(np.isfinite(v).all(axis=0), v, 0.0)
+    n = np.hypot(v[0], v[1])
+    return v * np.minimum(1.0, max_speed / np.maximum(n, 1e-300))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -69,77 +66,68 @@ def boundary_term_v2(p, v, bound: float, minmax: int, danger_zone: float, safety
     return np.where(delta <= safety_radius, full, np.where(delta < danger_zone, k, 0.0))
 
 
-def noncollision_terms_v2(rx, ry, vx, vy, danger_zone: float, safety_radius: float, gain: float):
-    """NON-COLLISION VERSION 2 per neighbour, [23]: r_ij = r_i - r_j (rx, ry) (K, *b), d = |r_ij|.
+def noncollision_terms_v2(rel, v, danger_zone: float, safety_radius: float, gain: float):
+    """NON-COLLISION VERSION 2 per neighbour, [23]: rel = r_i - r_j (2, K, *b), d = |r_ij|,
+    v (2, *b) the agent's velocity.
     - d <= s (d = 0 included): -2 v (the pseudocode's maximum value);
     - s < d < danger_zone: min(a |v| / (d (d - s)), 2 |v|) * r_ij / d;
     - else 0.
     The magnitude is [23] with the normalised direction k_v of the text; the pseudocode's line
-    14 multiplies by the unnormalised r_ij, which we read as the same normalisation (line 11
-    divides by |r_ij| for it). Returns per-neighbour terms (K, *b) [m/s].
+    14 multiplies by the unnormalised r_ij, which we read as the same normalisation (its line 11
+    divides by |r_ij| for it). Returns per-neighbour terms (2, K, *b) [m/s].
     """
-    d = np.hypot(rx, ry)
-    speed = np.hypot(vx, vy)
+    d = np.hypot(rel[0], rel[1])
+    speed = np.hypot(v[0], v[1])
     gap = np.maximum(d - safety_radius, 1e-300)
     ds = np.maximum(d, 1e-300)
     k = np.minimum(gain * speed / (ds * gap), 2.0 * speed)
     inside = d <= safety_radius
     near = d < danger_zone
-    tx = np.where(inside, -2.0 * vx, np.where(near, k * rx / ds, 0.0))
-    ty = np.where(inside, -2.0 * vy, np.where(near, k * ry / ds, 0.0))
-    return tx, ty
+    v_k = v[:, None]
+    return np.where(inside, -2.0 * v_k, np.where(near, k * rel / ds, 0.0))
 
 
-def apply_safety(params, x, y, vx, vy, nb_rx, nb_ry, nb_mask, boundary_on=True):
+def apply_safety(params, pos, v, nb_rel, nb_mask, nbatch: int, boundary_on=True):
     """The safety suite after the main law (3.2.1.3 / 3.2.2.3).
 
-    params: SafetyParams. x, y: own position (*b); vx, vy: commanded velocity (*b);
-    nb_rx, nb_ry: r_i - r_j per neighbour slot (K, *b); nb_mask: 1 for a neighbour heard.
-    boundary_on: bool or (*b) mask of agents that apply boundary avoidance.
+    params: SafetyParams. pos: own position (2, *b) [m]; v: commanded velocity (2, *b) [m/s];
+    nb_rel: r_i - r_j per neighbour slot (2, K, *b); nb_mask (K, *b): 1 for a neighbour heard.
+    boundary_on: True/False, or a (*b) mask of the agents that apply boundary avoidance.
     Version 1: boundary scale per axis, then each neighbour's scale multiplies the velocity.
-    Version 2: v + sum of boundary terms (min and max, per axis) + sum of non-collision terms,
-    all computed from the same incoming velocity.
+    Version 2: v + sum of the boundary terms (min and max, per axis) + sum of the non-collision
+    terms, all computed from the same incoming velocity. Returns (2, *b) [m/s].
     """
     if params.version == 0:
-        return vx, vy
+        return v
     b = params.boundary
     has_b = b is not None and boundary_on is not False
+    on = None if boundary_on is True else np.asarray(boundary_on)
     if params.version == 1:
         if has_b:
-            (xlo, xhi), (ylo, yhi) = b
-            mx, my = params.boundary_margin
-            sx = boundary_scale_v1(x, vx, xlo, xhi, mx)
-            sy = boundary_scale_v1(y, vy, ylo, yhi, my)
-            if boundary_on is not True:
-                sx = np.where(boundary_on, sx, 1.0)
-                sy = np.where(boundary_on, sy, 1.0)
-            vx = sx * vx
-            vy = sy * vy
-        if params.noncollision and nb_rx.shape[0]:
-            d = np.hypot(nb_rx, nb_ry)
-            f = noncollision_scale_v1(d, params.danger_zone, params.safety_radius)
+            s = np.stack([boundary_scale_v1(pos[a], v[a], b[a][0], b[a][1], params.boundary_margin[a])
+                          for a in (0, 1)])
+            if on is not None:
+                s = np.where(on, s, 1.0)
+            v = s * v
+        if params.noncollision and nb_rel.shape[1]:
+            f = noncollision_scale_v1(np.hypot(nb_rel[0], nb_rel[1]), params.danger_zone,
+                                      params.safety_radius)
             f = np.where(nb_mask > 0, f, 1.0)
-            s = np.multiply.accumulate(f, axis=0)[-1]
-            vx = s * vx
-            vy = s * vy
-        return vx, vy
-    # version 2
-    ax = np.zeros(np.shape(vx))
-    ay = np.zeros(np.shape(vy))
-    if params.noncollision and nb_rx.shape[0]:
-        tx, ty = noncollision_terms_v2(nb_rx, nb_ry, vx, vy, params.danger_zone,
-                                       params.safety_radius, params.noncollision_gain)
-        ax = sum_rows(tx * nb_mask)
-        ay = sum_rows(ty * nb_mask)
+            axis = f.ndim - nbatch - 1
+            v = v * np.multiply.accumulate(f, axis=axis).take(-1, axis=axis)
+        return v
+    add = np.zeros(v.shape)
+    if params.noncollision and nb_rel.shape[1]:
+        t = noncollision_terms_v2(nb_rel, v, params.danger_zone, params.safety_radius,
+                                  params.noncollision_gain)
+        add = sum_items(t * nb_mask, nbatch)
     if has_b:
-        (xlo, xhi), (ylo, yhi) = b
-        mx, my = params.boundary_margin
         a, s = params.boundary_gain, params.boundary_safety_radius
-        bx = boundary_term_v2(x, vx, xlo, -1, mx, s, a) + boundary_term_v2(x, vx, xhi, +1, mx, s, a)
-        by = boundary_term_v2(y, vy, ylo, -1, my, s, a) + boundary_term_v2(y, vy, yhi, +1, my, s, a)
-        if boundary_on is not True:
-            bx = bx * boundary_on
-            by = by * boundary_on
-        ax = ax + bx
-        ay = ay + by
-    return vx + ax, vy + ay
+        bt = np.stack([
+            boundary_term_v2(pos[i], v[i], b[i][0], -1, params.boundary_margin[i], s, a)
+            + boundary_term_v2(pos[i], v[i], b[i][1], +1, params.boundary_margin[i], s, a)
+            for i in (0, 1)])
+        if on is not None:
+            bt = bt * on
+        add = add + bt
+    return v + add
