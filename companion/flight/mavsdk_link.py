@@ -250,6 +250,16 @@ class MavsdkFlight:
         """From any thread: zero velocity now and refuse the loop's setpoints afterwards."""
         self.gate.trip(reason)
 
+    def watchdog_land(self, reason: str) -> None:
+        """From any thread (the event loop may be stuck): shut the gate and ask PX4 to LAND.
+
+        Uses the blocking Action plugin behind ActionAsync, as its own wrapper does from
+        executor threads; blocks this thread until PX4 acknowledges.
+        """
+        self.gate.trip(reason)
+        self.gate.close()
+        self._action._plugin.land()
+
     def stop_commanding(self) -> None:
         """Never send another setpoint this flight (pilot took over, link lost, we left offboard)."""
         self.gate.close()
