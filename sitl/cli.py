@@ -1,0 +1,165 @@
+"""``sitl``: run virtual PX4-like vehicles, or inject a fault into a running ``sitl``.
+
+    sitl --vehicles 4                       # 4 vehicles, MAVLink to 127.0.0.1:14540..14543
+    sitl --scenario configs/scenarios/paper-test1.yaml --natnet
+    sitl --vehicles-file my-swarm.yaml --base-port 24540 --control-port 0
+    sitl fault --control-port P --vehicle 1 drop_link --duration-s 3
+    sitl fault --control-port P status
+
+The first line on stdout is one JSON object ``{"event": "ready", ...}`` (see
+``World.ready_event``); a table for humans follows. Runs until SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import signal
+import sys
+
+from companion.errors import ConfigError
+
+from .dynamics import MODELS, DynamicsSpec
+from .faults import KINDS, FaultError, send_fault
+from .layout import file_layout, row_layout, scenario_layout
+from .params import ParamTable
+from .world import NatNetOptions, World, WorldOptions
+
+__all__ = ["main", "build_parser"]
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"--param wants NAME=VALUE, got {text!r}")
+    try:
+        ParamTable().definition(name)
+        return name, float(value)
+    except KeyError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--param {name}: {value!r} is not a number") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sitl", description="Virtual PX4-like vehicles over MAVLink 2 "
+                                "(and a virtual OptiTrack) for MAVSDK, QGroundControl and MAVProxy.")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--vehicles", type=int, metavar="N", help="N vehicles in a row along world y (default 1)")
+    src.add_argument("--scenario", metavar="FILE", help="start positions, dynamics, obstacles, target of a scenario")
+    src.add_argument("--vehicles-file", metavar="FILE", help="YAML with per-vehicle start, dynamics, params")
+    p.add_argument("--spacing", type=float, default=1.0, help="row spacing for --vehicles [m] (default 1.0)")
+    p.add_argument("--base-port", type=int, default=14540,
+                   help="vehicle i sends MAVLink to 127.0.0.1:BASE+i (default 14540, as PX4 SITL)")
+    p.add_argument("--bind-port-base", type=int, default=0,
+                   help="vehicle i's own socket binds BASE+i (default: any free port; PX4 uses 14580+i)")
+    p.add_argument("--control-port", type=int, default=0, help="fault-injection UDP port (default: any free)")
+    p.add_argument("--physics-hz", type=float, default=100.0, help="fixed physics rate [Hz] (default 100)")
+    g = p.add_argument_group("dynamics (defaults for every vehicle; a vehicles file overrides per vehicle)")
+    g.add_argument("--dynamics", choices=sorted(MODELS), default="first_order")
+    g.add_argument("--lag-s", type=float, default=0.15, help="first_order time constant [s]")
+    g.add_argument("--delay-s", type=float, default=0.0, help="command transport delay [s]")
+    g.add_argument("--accel-limit", type=float, default=None, help="|acceleration| limit [m/s^2]")
+    g.add_argument("--noise-std", type=float, default=0.0, help="reported position noise [m]")
+    g.add_argument("--seed", type=int, default=None, help="noise seed")
+    a = p.add_argument_group("autopilot")
+    a.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+                   help="set a PX4 parameter on every vehicle (repeatable), e.g. COM_OF_LOSS_T=0.5")
+    a.add_argument("--position-source", choices=("gps", "vision", "both"), default="gps",
+                   help="gps: position always valid; vision: only from VISION_POSITION_ESTIMATE/ODOMETRY "
+                        "(EKF2_EV_CTRL=1, EKF2_GPS_CTRL=0); both: vision when fresh, else GPS")
+    n = p.add_argument_group("virtual OptiTrack (NatNet 4.1)")
+    n.add_argument("--natnet", action="store_true", help="stream vehicles, obstacles and target as rigid bodies")
+    n.add_argument("--natnet-command-port", type=int, default=1510)
+    n.add_argument("--natnet-data-port", type=int, default=1511)
+    n.add_argument("--natnet-unicast", action="store_true",
+                   help="send frames to clients of the command port instead of multicast 239.255.42.99")
+    n.add_argument("--natnet-rate-hz", type=float, default=120.0)
+    return p
+
+
+def build_fault_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sitl fault", description="Inject a fault into a running sitl.")
+    p.add_argument("--control-port", type=int, required=True, help="control_port from sitl's ready line")
+    p.add_argument("--vehicle", default="all", help="0-based vehicle index, or 'all' (default)")
+    p.add_argument("kind", choices=KINDS)
+    p.add_argument("--duration-s", type=float, default=None, help="clear the fault after this long [s]")
+    p.add_argument("--delay-s", type=float, default=None, help="delay_link: one-way delay [s]")
+    p.add_argument("--mode", choices=("untracked", "absent"), default=None, help="stop_mocap: how the body stops")
+    return p
+
+
+def _fault_main(argv: list[str]) -> int:
+    args = build_fault_parser().parse_args(argv)
+    vehicle = args.vehicle if args.vehicle == "all" else int(args.vehicle)
+    kw = {k: v for k, v in (("duration_s", args.duration_s), ("delay_s", args.delay_s), ("mode", args.mode))
+          if v is not None}
+    try:
+        reply = send_fault(args.control_port, vehicle, args.kind, **kw)
+    except FaultError as e:
+        print(f"sitl fault: {e}", file=sys.stderr)
+        return 1
+    print(json.dumps(reply))
+    return 0
+
+
+def _layout(args):
+    params = dict(args.param)
+    if args.position_source == "vision":
+        params.update(EKF2_EV_CTRL=1, EKF2_GPS_CTRL=0, EKF2_HGT_REF=3)
+    elif args.position_source == "both":
+        params.update(EKF2_EV_CTRL=1)
+    dyn = DynamicsSpec(model=args.dynamics, lag_s=args.lag_s, delay_s=args.delay_s,
+                       accel_limit=args.accel_limit, noise_std=args.noise_std, seed=args.seed)
+    if args.scenario:
+        return scenario_layout(args.scenario, dyn, params)
+    if args.vehicles_file:
+        return file_layout(args.vehicles_file, dyn, params)
+    return row_layout(args.vehicles or 1, args.spacing, dyn, params)
+
+
+async def _serve(world: World) -> None:
+    await world.start()
+    print(json.dumps(world.ready_event()), flush=True)
+    print(world.endpoint_table(), flush=True)
+    loop = asyncio.get_running_loop()
+    runner = asyncio.create_task(world.run(), name="physics")
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, runner.cancel)
+    try:
+        await runner
+    except asyncio.CancelledError:
+        pass
+    finally:
+        await world.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "fault":
+        return _fault_main(argv[1:])
+    args = build_parser().parse_args(argv)
+    try:
+        layout = _layout(args)
+    except ConfigError as e:
+        print(f"sitl: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:
+        print(f"sitl: {e}", file=sys.stderr)
+        return 2
+    natnet = NatNetOptions(args.natnet_command_port, args.natnet_data_port, not args.natnet_unicast,
+                           args.natnet_rate_hz) if args.natnet else None
+    world = World(layout, WorldOptions(base_port=args.base_port, physics_hz=args.physics_hz,
+                                       control_port=args.control_port, natnet=natnet,
+                                       bind_port_base=args.bind_port_base))
+    try:
+        asyncio.run(_serve(world))
+    except OSError as e:
+        print(f"sitl: cannot open a socket: {e} (is another sitl using these ports?)", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

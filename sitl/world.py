@@ -1,0 +1,357 @@
+"""The world process: fixed-step real-time physics for every vehicle, one MAVLink UDP
+endpoint per vehicle, the virtual OptiTrack, and the fault-injection control port.
+
+Vehicle i sends MAVLink 2 (system id i+1, component 1) to 127.0.0.1:base_port+i, like PX4's
+multi-vehicle SITL (instance N -> 14540+N), from its own socket; it also answers any other
+address that sends to that socket (a ground station on udpout). One asyncio loop owns
+everything; :meth:`World.run` runs until cancelled.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import socket
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from companion import frames
+
+from .faults import FaultState, parse_request
+from .layout import Layout
+from .natnet import NatNetServer, RigidBodyDef, RigidBodySample
+from .vehicle import Vehicle
+
+__all__ = ["World", "WorldOptions", "NatNetOptions"]
+
+PEER_TTL_S = 10.0
+
+
+@dataclass(frozen=True)
+class NatNetOptions:
+    command_port: int = 1510
+    data_port: int = 1511
+    multicast: bool = True
+    rate_hz: float = 120.0
+
+
+@dataclass(frozen=True)
+class WorldOptions:
+    base_port: int = 14540
+    physics_hz: float = 100.0
+    control_port: int = 0          # 0: any free port (printed in the ready line)
+    natnet: NatNetOptions | None = None
+    bind_port_base: int = 0        # local port of vehicle i's socket: bind_port_base+i (0: any)
+
+
+class _Writer:
+    """pymavlink's MAVLink(file=...) target: hands each encoded packet to the endpoint."""
+
+    def __init__(self, endpoint: "MavlinkEndpoint") -> None:
+        self.endpoint = endpoint
+
+    def write(self, buf: bytes) -> None:
+        self.endpoint.send(bytes(buf))
+
+
+class MavlinkEndpoint(asyncio.DatagramProtocol):
+    """One vehicle's UDP socket, with its fault switches (drop, delay, freeze, kill)."""
+
+    def __init__(self, world: "World", index: int, target: tuple[str, int]) -> None:
+        self.world = world
+        self.index = index
+        self.target = target
+        self.peers: dict[tuple[str, int], float] = {}
+        self.transport: asyncio.DatagramTransport | None = None
+        self.mav = mavlink2.MAVLink(_Writer(self), srcSystem=index + 1, srcComponent=1)
+        self.mav.robust_parsing = True
+        self.rx = mavlink2.MAVLink(None)
+        self.rx.robust_parsing = True
+        self.sent = 0
+        self.received = 0
+
+    @property
+    def faults(self) -> FaultState:
+        return self.world.faults[self.index]
+
+    def connection_made(self, transport) -> None:
+        self.transport = transport
+
+    def _blocked(self) -> bool:
+        f = self.faults
+        return f.drop_link or f.frozen or f.killed
+
+    def send(self, buf: bytes) -> None:
+        if self._blocked() or self.transport is None:
+            return
+        if self.faults.delay_s > 0:
+            self.world.loop.call_later(self.faults.delay_s, self._sendto_all, buf)
+        else:
+            self._sendto_all(buf)
+
+    def _sendto_all(self, buf: bytes) -> None:
+        if self.transport is None or self.faults.killed:
+            return
+        now = time.monotonic()
+        dests = {self.target}
+        for addr, seen in list(self.peers.items()):
+            if now - seen > PEER_TTL_S:
+                del self.peers[addr]
+            else:
+                dests.add(addr)
+        for addr in dests:
+            try:
+                self.transport.sendto(buf, addr)
+                self.sent += 1
+            except OSError:
+                pass  # nobody listening on loopback is not an error for UDP
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        if self._blocked():
+            return
+        if self.faults.delay_s > 0:
+            self.world.loop.call_later(self.faults.delay_s, self._deliver, data, addr)
+        else:
+            self._deliver(data, addr)
+
+    def error_received(self, exc) -> None:
+        pass  # ICMP port unreachable while no client listens yet
+
+    def _deliver(self, data: bytes, addr) -> None:
+        if self._blocked():
+            return
+        self.peers[addr] = time.monotonic()
+        try:
+            msgs = self.rx.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even when robust
+            return
+        vehicle = self.world.vehicles[self.index]
+        now = time.monotonic()
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                continue
+            self.received += 1
+            vehicle.handle(msg, now)
+
+
+class World:
+    """All vehicles of one ``sitl`` run. Build, then ``await run()``; see module docstring."""
+
+    def __init__(self, layout: Layout, options: WorldOptions) -> None:
+        if not layout.vehicles:
+            raise ValueError("a world needs at least one vehicle")
+        self.layout = layout
+        self.options = options
+        self.faults = [FaultState() for _ in layout.vehicles]
+        self.vehicles: list[Vehicle] = []
+        self.endpoints: list[MavlinkEndpoint] = []
+        self.natnet: NatNetServer | None = None
+        self.control_port: int | None = None
+        self._control: asyncio.DatagramTransport | None = None
+        self._timers: dict[tuple[int, str], asyncio.TimerHandle] = {}
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.ticks = 0
+        self.overruns = 0
+
+    # ------------------------------------------------------------------ lifecycle
+
+    async def start(self) -> None:
+        self.loop = asyncio.get_running_loop()
+        now = time.monotonic()
+        for cfg in self.layout.vehicles:
+            target = ("127.0.0.1", self.options.base_port + cfg.index)
+            ep = MavlinkEndpoint(self, cfg.index, target)
+            local = self.options.bind_port_base + cfg.index if self.options.bind_port_base else 0
+            await self.loop.create_datagram_endpoint(lambda ep=ep: ep, local_addr=("127.0.0.1", local))
+            self.endpoints.append(ep)
+            self.vehicles.append(Vehicle(cfg, now, ep.mav.send))
+        self._control, _ = await self.loop.create_datagram_endpoint(
+            lambda: _ControlProtocol(self), local_addr=("127.0.0.1", self.options.control_port))
+        self.control_port = self._control.get_extra_info("sockname")[1]
+        if self.options.natnet is not None:
+            o = self.options.natnet
+            self.natnet = NatNetServer(self._mocap_definitions, self._mocap_bodies, command_port=o.command_port,
+                                       data_port=o.data_port, multicast=o.multicast, rate_hz=o.rate_hz)
+            await self.natnet.start()
+
+    async def stop(self) -> None:
+        if self.natnet:
+            await self.natnet.stop()
+        for ep in self.endpoints:
+            if ep.transport:
+                ep.transport.close()
+        if self._control:
+            self._control.close()
+
+    async def run(self) -> None:
+        """Fixed-step physics in real time until cancelled (catches up, then skips, if late)."""
+        dt = 1.0 / self.options.physics_hz
+        next_t = time.monotonic()
+        while True:
+            next_t += dt
+            now = time.monotonic()
+            for v, f in zip(self.vehicles, self.faults):
+                if f.killed or f.frozen:
+                    continue
+                v.step(dt, now)
+                v.send_due_telemetry(now)
+            self.ticks += 1
+            delay = next_t - time.monotonic()
+            if delay < -0.25:   # far behind (machine overloaded): drop the backlog, keep real time
+                self.overruns += 1
+                next_t = time.monotonic()
+                delay = 0.0
+            await asyncio.sleep(max(0.0, delay))
+
+    # ------------------------------------------------------------------ reporting
+
+    def ready_event(self) -> dict:
+        return {
+            "event": "ready",
+            "vehicles": [{"index": v.config.index, "sysid": v.sysid,
+                          "mavlink_port": self.options.base_port + v.config.index,
+                          "local_port": ep.transport.get_extra_info("sockname")[1] if ep.transport else None,
+                          "start": [float(c) for c in v.config.start],
+                          "mocap_name": v.config.body_name, "mocap_id": v.config.index + 1,
+                          "dynamics": v.config.dynamics.model}
+                         for v, ep in zip(self.vehicles, self.endpoints)],
+            "natnet": self.natnet.info() if self.natnet else None,
+            "control_port": self.control_port,
+            "physics_hz": self.options.physics_hz,
+        }
+
+    def endpoint_table(self) -> str:
+        lines = [f"{'vehicle':>7} {'sysid':>5}  {'MAVLink (listen here)':<28} {'start (world x, y, z) [m]':<28} "
+                 f"{'mocap body':<12} dynamics"]
+        for v in self.vehicles:
+            port = self.options.base_port + v.config.index
+            start = "(" + ", ".join(f"{c:.2f}" for c in v.config.start) + ")"
+            d = v.config.dynamics
+            dyn = f"{d.model}" + (f" lag {d.lag_s:g}s" if d.model == "first_order" else "") + \
+                  (f" delay {d.delay_s:g}s" if d.delay_s else "")
+            lines.append(f"{v.config.index:>7} {v.sysid:>5}  udpin://127.0.0.1:{port:<11} {start:<28} "
+                         f"{v.config.body_name:<12} {dyn}")
+        lines.append("MAVSDK: await mavsdk.add_any_connection('udpin://127.0.0.1:PORT'); "
+                     "MAVProxy: mavproxy.py --master=udpin:127.0.0.1:PORT; QGroundControl: add a UDP link on PORT")
+        if self.natnet:
+            i = self.natnet.info()
+            where = f"multicast {i['multicast_group']}:{i['data_port']}" if i["multicast_group"] else \
+                "unicast to clients of the command port"
+            lines.append(f"NatNet {i['natnet_version']} (Motive 3.x, Y-up): command port 127.0.0.1:{i['command_port']}, "
+                         f"{where}, {i['rate_hz']:g} Hz, bodies "
+                         + ", ".join(f"{b['id']}:{b['name']}" for b in i["rigid_bodies"]))
+        lines.append(f"faults: sitl fault --control-port {self.control_port} --vehicle I KIND  (Ctrl-C stops)")
+        return "\n".join(lines)
+
+    # ------------------------------------------------------------------ mocap
+
+    def _mocap_definitions(self) -> list[RigidBodyDef]:
+        defs = [RigidBodyDef(v.config.index + 1, v.config.body_name)
+                for v, f in zip(self.vehicles, self.faults) if not f.killed]
+        base = 101
+        for j, _ in enumerate(self.layout.obstacles):
+            defs.append(RigidBodyDef(base + j, f"obstacle{j + 1}"))
+        if self.layout.target is not None:
+            defs.append(RigidBodyDef(200, "target"))
+        return defs
+
+    def _mocap_bodies(self) -> list[RigidBodySample]:
+        out = []
+        for v, f in zip(self.vehicles, self.faults):
+            if f.killed or f.mocap == "absent":
+                continue
+            p = frames.world_to_motive(v.dyn.measured_position())
+            q_world = frames.Quaternion(math.cos(-v.yaw_ned / 2), 0.0, 0.0, math.sin(-v.yaw_ned / 2))
+            q = frames.world_quat_to_motive(q_world)
+            out.append(RigidBodySample(v.config.index + 1, tuple(float(c) for c in p), (q.x, q.y, q.z, q.w),
+                                       tracked=f.mocap is None))
+        for j, (x, y) in enumerate(self.layout.obstacles):
+            p = frames.world_to_motive(np.array([x, y, 0.0]))
+            out.append(RigidBodySample(101 + j, tuple(float(c) for c in p), (0.0, 0.0, 0.0, 1.0)))
+        if self.layout.target is not None:
+            p = frames.world_to_motive(np.array([self.layout.target[0], self.layout.target[1], 0.0]))
+            out.append(RigidBodySample(200, tuple(float(c) for c in p), (0.0, 0.0, 0.0, 1.0)))
+        return out
+
+    # ------------------------------------------------------------------ faults
+
+    def apply_fault(self, req: dict) -> dict:
+        kind = req["kind"]
+        if kind == "status":
+            now = time.monotonic()
+            return {"ok": True, "vehicles": [{**v.summary(now), "faults": f.as_dict()}
+                                             for v, f in zip(self.vehicles, self.faults)]}
+        target = req["vehicle"]
+        indices = range(len(self.vehicles)) if target == "all" else [target]
+        for i in indices:
+            if i >= len(self.vehicles):
+                raise ValueError(f"vehicle {i} does not exist (this world has {len(self.vehicles)}, 0-based)")
+        for i in indices:
+            self._apply_one(i, req)
+        return {"ok": True, "vehicle": target, "kind": kind,
+                "faults": self.faults[target].as_dict() if target != "all" else [f.as_dict() for f in self.faults]}
+
+    def _apply_one(self, i: int, req: dict) -> None:
+        f = self.faults[i]
+        kind = req["kind"]
+        if f.killed and kind != "status":
+            raise ValueError(f"vehicle {i} was killed; nothing more can happen to it")
+        if kind == "drop_link":
+            f.drop_link = True
+        elif kind == "delay_link":
+            f.delay_s = float(req["delay_s"])
+        elif kind == "freeze":
+            f.frozen = True
+        elif kind == "stop_mocap":
+            f.mocap = req["mode"]
+        elif kind == "kill":
+            f.killed = True
+            ep = self.endpoints[i]
+            if ep.transport:
+                ep.transport.close()
+                ep.transport = None
+        elif kind == "restore":
+            self._clear(i, "all")
+            return
+        duration = req.get("duration_s")
+        if duration and kind != "kill":
+            key = (i, kind)
+            if key in self._timers:
+                self._timers[key].cancel()
+            assert self.loop is not None
+            self._timers[key] = self.loop.call_later(float(duration), self._clear, i, kind)
+
+    def _clear(self, i: int, kind: str) -> None:
+        f = self.faults[i]
+        if kind in ("drop_link", "all"):
+            f.drop_link = False
+        if kind in ("delay_link", "all"):
+            f.delay_s = 0.0
+        if kind in ("freeze", "all"):
+            f.frozen = False
+        if kind in ("stop_mocap", "all"):
+            f.mocap = None
+        for key in [k for k in self._timers if k[0] == i and (kind == "all" or k[1] == kind)]:
+            self._timers.pop(key).cancel()
+
+
+class _ControlProtocol(asyncio.DatagramProtocol):
+    def __init__(self, world: World) -> None:
+        self.world = world
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        try:
+            reply = self.world.apply_fault(parse_request(data))
+        except ValueError as e:
+            reply = {"ok": False, "error": str(e)}
+        if self.transport:
+            self.transport.sendto(json.dumps(reply).encode(), addr)
