@@ -15,7 +15,7 @@ State message v1 (all numbers finite; frames: world, metres, m/s)::
     {"v":1, "id":3, "seq":1234, "boot":2868838400,
      "p":[x,y,z], "vel":[vx,vy,vz], "J":0.42, "Jq":0.40, "s":0.40,
      "slot":2, "avoid":false, "phase":"flying", "fl":"offboard",
-     "modes":[[7,1],[9,2]], "hz":20.0, "nb":5}
+     "modes":[[7,1],[9,2]], "hz":20.0, "nb":5, "ack":"9f0c2a1b3d4e5f60"}
 
 Command v1: ``{"v":1, "cmd":"start"|"stop"|"land", "cid":"<hex id>", "to":null|id, "by":"..."}``.
 """
@@ -56,7 +56,7 @@ OUT_OF_RANGE = "out_of_range"
 ID_MISMATCH = "id_mismatch"
 BAD_KEY = "bad_key"
 STALE_SEQ = "stale_seq"
-OWN_ECHO = "own_echo"
+DUPLICATE_ID = "duplicate_id"  # another session publishes with our id (misconfigured twin?)
 DUPLICATE_COMMAND = "duplicate_command"
 NOT_FOR_ME = "not_for_me"
 
@@ -83,7 +83,8 @@ class StateMessage:
     modes: (obstacle id, mode 1|2) per obstacle in the agent's table, loop_hz: its
     measured control rate, neighbours: how many fresh neighbours it uses.
     boot: a random number drawn at process start; a new value means the agent
-    restarted (its seq starts again).
+    restarted (its seq starts again). last_command: the id of the last swarm command
+    the agent acted on (None before any): how ``companion mission`` confirms delivery.
     """
 
     agent_id: int
@@ -101,6 +102,7 @@ class StateMessage:
     modes: tuple[tuple[int, int], ...] = ()
     loop_hz: float | None = None
     neighbours: int | None = None
+    last_command: str | None = None
 
     def encode(self) -> bytes:
         """Compact JSON; raises ValueError if the message would not pass our own checks."""
@@ -121,6 +123,7 @@ class StateMessage:
             "modes": [[int(i), int(m)] for i, m in self.modes],
             "hz": None if self.loop_hz is None else round(float(self.loop_hz), 2),
             "nb": self.neighbours,
+            "ack": self.last_command,
         }
         data = json.dumps(d, separators=(",", ":"), allow_nan=False).encode()
         decode_state(data, self.agent_id)  # never send what a peer would drop
@@ -237,7 +240,16 @@ def _word(obj: dict, key: str, optional: bool = False) -> str | None:
     return v
 
 
-_STATE_KEYS = {"v", "id", "seq", "boot", "p", "vel", "J", "Jq", "s", "slot", "avoid", "phase", "fl", "modes", "hz", "nb"}
+def _cid(obj: dict, key: str, optional: bool = False) -> str | None:
+    v = obj.get(key)
+    if v is None and optional:
+        return None
+    if not isinstance(v, str) or not _CID.match(v):
+        raise Rejected(TYPE, f"{key} must be 8-32 lower-case hex digits")
+    return v
+
+
+_STATE_KEYS = {"v", "id", "seq", "boot", "p", "vel", "J", "Jq", "s", "slot", "avoid", "phase", "fl", "modes", "hz", "nb", "ack"}
 _STATE_REQUIRED = {"v", "id", "seq", "boot", "p", "vel", "J", "s", "slot"}
 
 
@@ -285,6 +297,7 @@ def decode_state(data: bytes, key_agent_id: int | None) -> StateMessage:
         modes=tuple(modes),
         loop_hz=_float(obj, "hz", MAX_LOOP_HZ, optional=True, lo=0.0),
         neighbours=_int(obj, "nb", 0, MAX_NEIGHBOURS, optional=True),
+        last_command=_cid(obj, "ack", optional=True),
     )
 
 
@@ -299,9 +312,7 @@ def decode_command(data: bytes) -> SwarmCommand:
     kind = obj["cmd"]
     if kind not in COMMAND_KINDS:
         raise Rejected(SCHEMA, f"unknown command {str(kind)[:20]!r} (one of {', '.join(COMMAND_KINDS)})")
-    cid = obj["cid"]
-    if not isinstance(cid, str) or not _CID.match(cid):
-        raise Rejected(TYPE, "cid must be 8-32 lower-case hex digits")
+    cid = _cid(obj, "cid")
     target = _int(obj, "to", 0, MAX_AGENT_ID, optional=True)
     by = obj.get("by", "operator")
     if not isinstance(by, str) or len(by) > 64:

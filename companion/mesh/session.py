@@ -184,7 +184,10 @@ class Mesh:
                 f"mesh: cannot open the Zenoh session (listen {list(cfg.listen)}, connect {list(cfg.connect)}): {e}"
             ) from e
         s = self._session
-        self._entities.append(s.declare_subscriber(state_key(cfg.swarm, "*"), self._on_state))
+        # REMOTE: our own publications are not echoed back to us
+        self._entities.append(
+            s.declare_subscriber(state_key(cfg.swarm, "*"), self._on_state, allowed_origin=zenoh.Locality.REMOTE)
+        )
         self._entities.append(s.declare_subscriber(command_key(cfg.swarm), self._on_command))
         self._entities.append(
             s.liveliness().declare_subscriber(alive_key(cfg.swarm, "*"), self._on_alive, history=True)
@@ -319,7 +322,10 @@ class Mesh:
             key_id = int(parts[3])
             msg = m.decode_state(sample.payload.to_bytes(), key_id)
             if not self.config.observer and msg.agent_id == self.config.agent_id:
-                raise Rejected(m.OWN_ECHO, "a state on our own key")
+                if not self.stats.dropped[m.DUPLICATE_ID]:
+                    log.warning("mesh: another session publishes states as agent %d: two drones with the same "
+                                "agent id? (dropping them)", msg.agent_id)
+                raise Rejected(m.DUPLICATE_ID, "a state with our own id from another session")
             with self._lock:
                 last = self._last_seq.get(msg.agent_id)
                 if last is not None and last[0] == msg.boot and msg.seq <= last[1]:

@@ -13,7 +13,7 @@ def state(**kw) -> StateMessage:
     base = dict(
         agent_id=3, seq=10, boot=12345, position=(1.0, -2.0, 1.2), velocity=(0.1, 0.0, 0.0),
         J=0.42, J_q=0.40, shared_signal=0.40, slot=2, avoiding=False, phase="flying",
-        flight="offboard", modes=((7, 1),), loop_hz=20.0, neighbours=5,
+        flight="offboard", modes=((7, 1),), loop_hz=20.0, neighbours=5, last_command="0123456789abcdef",
     )
     base.update(kw)
     return StateMessage(**base)
@@ -42,7 +42,7 @@ def test_size_of_a_realistic_state_is_small():
 
 
 def test_none_fields_allowed():
-    s = state(J_q=None, flight=None, loop_hz=None, neighbours=None, modes=())
+    s = state(J_q=None, flight=None, loop_hz=None, neighbours=None, modes=(), last_command=None)
     assert decode_state(s.encode(), 3) == s
 
 
@@ -79,6 +79,7 @@ def _bytes(d: dict) -> bytes:
         (lambda d: d.__setitem__("modes", [[1, 1]] * 100), m.TYPE),
         (lambda d: d.__setitem__("hz", -3.0), m.OUT_OF_RANGE),
         (lambda d: d.__setitem__("nb", 1.0), m.TYPE),
+        (lambda d: d.__setitem__("ack", "not-hex!"), m.TYPE),
         (lambda d: d.__setitem__("extra", 1), m.SCHEMA),
         (lambda d: d.pop("seq"), m.SCHEMA),
         (lambda d: d.pop("v"), m.SCHEMA),
