@@ -43,6 +43,7 @@ def _figure(rows: int = 1, cols: int = 1, size=(7.5, 5.5)):
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=size, dpi=110, layout="constrained")
+    fig.get_layout_engine().set(w_pad=0.08, h_pad=0.08)
     FigureCanvasAgg(fig)
     axes = fig.subplots(rows, cols, squeeze=False)
     return fig, axes
@@ -205,6 +206,7 @@ def plot_centroid(scenario, times, positions, *, title: str | None = None, targe
 
 
 def plot_gradient_field(scenario, X, Y, GX, GY, *, agent: int, formation=None,
+                        agent_at: tuple[float, float] | None = None,
                         ghosts: Sequence[tuple[float, float]] | None = None,
                         title: str | None = None):
     """One agent's estimated gradient over a grid of formation-centre positions (Figures 12-13).
@@ -230,13 +232,12 @@ def plot_gradient_field(scenario, X, Y, GX, GY, *, agent: int, formation=None,
         g = np.asarray(ghosts, dtype=float).reshape(-1, 2)
         ax.scatter(g[:, 0], g[:, 1], marker="x", s=70, lw=2, color="#c00000", zorder=8,
                    label="ghost obstacle (perceived)")
-    if formation is not None:
-        # where the others sit while agent `agent` is at the grid's centre point
+    if formation is not None and agent_at is not None:
         f = np.asarray(formation, dtype=float)
-        mid = np.array([np.median(X), np.median(Y)])
+        mid = np.asarray(agent_at, dtype=float)
         others = mid + f - f[agent]
         ax.scatter(others[:, 0], others[:, 1], s=22, color="#1f77b4", edgecolors="white",
-                   zorder=8, label="formation, agent at grid centre")
+                   zorder=8, label="the others, for one position")
         ax.scatter([mid[0]], [mid[1]], s=40, color="#2ca02c", edgecolors="black", zorder=9,
                    label=f"agent {agent + 1}")
     _fit(ax, scenario, [np.c_[X.ravel(), Y.ravel()]])
@@ -273,3 +274,124 @@ def _fit(ax, scenario, point_sets) -> None:
 def _grid_step(X, Y) -> float:
     steps = [np.min(np.diff(np.unique(a))) for a in (X, Y) if np.unique(a).size > 1]
     return float(min(steps)) if steps else 1.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Views of a simulator result (companion.sim.engine.SimResult) as the plain arrays above.
+
+
+def tracks_of(result):
+    """(times (R,), [positions (R, N, 2) per trial], targets (K, 2), obstacles (K, M, 2))."""
+    positions = np.asarray(result.positions, dtype=float)
+    trials = [positions[k] for k in range(positions.shape[0])]
+    return (np.asarray(result.times, dtype=float), trials,
+            np.asarray(result.targets, dtype=float), np.asarray(result.obstacles, dtype=float))
+
+
+def boxes_of(result, scenario, trial: int = 0) -> list[BoxView] | None:
+    """The virtual boxes each agent placed in ``trial`` (the frame it last used), or None."""
+    frames = getattr(result, "box_frames", None)
+    seen = getattr(result, "box_seen", None)
+    if frames is None or seen is None or np.size(frames) == 0:
+        return None
+    frames = np.asarray(frames)[trial]  # (N, M, 2) cos, sin
+    seen = np.asarray(seen)[trial]  # (N, M)
+    centres = np.asarray(result.obstacles, dtype=float)[trial]
+    out = []
+    for i in range(frames.shape[0]):
+        for m in range(frames.shape[1]):
+            if seen[i, m]:
+                c, s = frames[i, m]
+                out.append(BoxView(center=tuple(centres[m]), angle=math.atan2(s, c),
+                                   h=scenario.avoidance.h, agent=i))
+    return out if out else []
+
+
+def gradient_field(scenario, algorithm: int, agent: int, X, Y, *, offsets=None):
+    """Agent ``agent``'s gradient estimate over a grid of its positions (Figures 12-13).
+
+    The formation is held rigid (offsets F, default the scenario's) while the agent sweeps the
+    grid X, Y (ny, nx) [m, world]. At each point every agent runs the control core's
+    ``AgentController`` once on what it senses (so algorithm 1 agents near an obstacle share
+    their augmented J_q), then the chosen agent estimates the gradient from what the others
+    shared, from the current formation only (no memory), as in the thesis' figures.
+    Returns (GX, GY, ghosts): the estimate (ny, nx) and the ghost obstacles, the points where
+    the agent's field points outward most strongly (local maxima of the divergence of the
+    unit field), which for algorithm 1 sit away from the true obstacles.
+    """
+    import dataclasses
+
+    from companion.control import AgentController, NeighbourObs
+    from companion.sim.world import Signal
+
+    X = np.asarray(X, dtype=float)
+    Y = np.asarray(Y, dtype=float)
+    params = dataclasses.replace(scenario.control_params(algorithm, agent=agent), memory=0)
+    F = np.asarray(scenario.formation_offsets() if offsets is None else offsets, dtype=float)
+    n = F.shape[0]
+    signal = Signal.from_spec(scenario.signal)
+    obstacles = scenario.obstacle_positions()
+    kappa = scenario.avoidance.kappa
+    GX = np.zeros(X.shape)
+    GY = np.zeros(X.shape)
+    slots = np.arange(n)
+    for idx in np.ndindex(X.shape):
+        p_i = np.array([X[idx], Y[idx]])
+        pos = p_i + F - F[agent]
+        J = np.asarray(signal.value(pos), dtype=float).reshape(n)
+        ctrls = [AgentController(params, F, j) for j in range(n)]
+
+        def sensed(j):
+            if not len(obstacles):
+                return obstacles, np.zeros(0, dtype=int)
+            near = np.flatnonzero(np.linalg.norm(obstacles - pos[j], axis=1) <= kappa)
+            return obstacles[near], near
+
+        shared = np.empty(n)
+        for j in range(n):  # pass 1: what every agent would share
+            others = slots != j
+            obs, ids = sensed(j)
+            cmd = ctrls[j].step(0.0, pos[j], J[j],
+                                NeighbourObs(pos[others], J[others], slots[others]), obs, ids)
+            shared[j] = cmd.shared_signal
+        others = slots != agent
+        obs, ids = sensed(agent)
+        cmd = ctrls[agent].step(0.0, pos[agent], J[agent],
+                                NeighbourObs(pos[others], shared[others], slots[others]), obs, ids)
+        g = cmd.gradient if cmd.gradient_valid else np.zeros(2)
+        GX[idx], GY[idx] = g
+    return GX, GY, _ghosts(scenario, X, Y, GX, GY)
+
+
+def _ghosts(scenario, X, Y, GX, GY) -> list[tuple[float, float]]:
+    """Local maxima of the divergence of the unit gradient field near the obstacles."""
+    if X.ndim != 2 or min(X.shape) < 3 or not scenario.obstacles:
+        return []
+    mag = np.hypot(GX, GY)
+    ux = np.divide(GX, mag, out=np.zeros_like(GX), where=mag > 0)
+    uy = np.divide(GY, mag, out=np.zeros_like(GY), where=mag > 0)
+    dx = float(np.mean(np.diff(X[0]))) if X.shape[1] > 1 else 1.0
+    dy = float(np.mean(np.diff(Y[:, 0]))) if Y.shape[0] > 1 else 1.0
+    div = np.gradient(ux, dx, axis=1) + np.gradient(uy, dy, axis=0)
+    reach = scenario.avoidance.kappa + 2.0 * scenario.agents.radius
+    out = []
+    for r in range(1, X.shape[0] - 1):
+        for c in range(1, X.shape[1] - 1):
+            v = div[r, c]
+            if v <= 1.5 / max(abs(dx), abs(dy)):
+                continue  # a source must turn the field around within about a cell
+            if v < div[r - 1:r + 2, c - 1:c + 2].max():
+                continue
+            p = (float(X[r, c]), float(Y[r, c]))
+            if min(math.dist(p, o.at) for o in scenario.obstacles) <= reach:
+                out.append(p)
+    return out
+
+
+def closest_agent_to_obstacles(scenario, positions) -> int:
+    """The agent that came closest to any obstacle in one trial's (R, N, 2) positions."""
+    if not scenario.obstacles:
+        return 0
+    p = np.asarray(positions, dtype=float)
+    d = np.linalg.norm(p[:, :, None, :] - scenario.obstacle_positions()[None, None], axis=3)
+    return int(np.argmin(d.min(axis=(0, 2))))

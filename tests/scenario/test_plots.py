@@ -40,7 +40,7 @@ def test_trajectories_centroid_and_gradient_field_write_pngs(tmp_path):
     tx, ty = sc.target
     p3 = tmp_path / "grad.png"
     plots.save(plots.plot_gradient_field(sc, X, Y, tx - X, ty - Y, agent=3,
-                                         formation=sc.formation_offsets(),
+                                         formation=sc.formation_offsets(), agent_at=(1.5, -2.0),
                                          ghosts=[(3.5, -2.0)]), p3)
     for p in (p1, p2, p3):
         assert _is_png(p), p
