@@ -59,40 +59,73 @@ def load(repo, duration_s: float | None):
     return sc
 
 
-def run_engine(sc, trials: int, seed: int):
+RECORD_EVERY = 5  # record every 5th step (0.1 s) in all three, so trajectories compare sample by sample
+
+
+def make_setup(sc, trials: int, seed: int):
+    """The engine's own Monte Carlo draw of `trials` trials (perturbed starts, target, obstacles)."""
+    from companion.sim.engine import setup_from_scenario
+
+    setup = setup_from_scenario(sc, trials=trials, seed=seed)
+    return dataclasses.replace(setup, record_every=RECORD_EVERY)
+
+
+def subset(setup, indices):
+    """The same trials, on their own (for stepping them one at a time)."""
+    idx = list(indices)
+    return dataclasses.replace(setup, starts=setup.starts[idx], targets=setup.targets[idx],
+                               obstacles=setup.obstacles[idx])
+
+
+def run_engine(sc, setup):
     from companion.sim.engine import simulate
 
     t0 = time.perf_counter()
-    res = simulate(sc, trials=trials, seed=seed)
+    res = simulate(sc, setup=setup, engine="batched")
     return time.perf_counter() - t0, res
 
 
-def run_reference(sc, engine_result, trials: int) -> tuple[float, np.ndarray]:
+def run_reference(sc, setup) -> tuple[float, np.ndarray]:
     """The plain implementation on the engine's own initial conditions (same trials)."""
     from companion.bench.reference_law import PlainParams, simulate_plain
 
-    start, offsets, target, obstacles = initial_conditions(sc, engine_result, trials)
-    cp = sc.control_params()
+    cp = setup.params
     params = PlainParams(alpha=cp.alpha, beta=cp.beta, memory=cp.memory,
                          min_sample_spacing=cp.min_sample_spacing, normalisation=cp.normalisation,
                          norm_threshold=cp.norm_threshold, kappa=cp.kappa, h=cp.h, rho=cp.rho,
                          mu=cp.mu, max_speed=cp.max_speed,
                          formation_switching=cp.formation_switching != "off",
                          degenerate_eig=cp.degeneracy_tol)
-    steps = int(round(sc.sim.duration / sc.sim.dt))
     t0 = time.perf_counter()
-    traj = simulate_plain(start, offsets, target, obstacles, params, sc.sim.dt, steps)
+    traj = simulate_plain(setup.starts, setup.offsets, setup.targets, setup.obstacles, params,
+                          setup.dt, setup.steps, record_every=RECORD_EVERY)
     return time.perf_counter() - t0, traj
 
 
-def initial_conditions(sc, engine_result, trials: int):
-    """(start (B,N,2), offsets (N,2), target (B,2), obstacles (B,M,2)) of the engine's trials."""
-    raise NotReady("filled in against the engine's SimResult")
+def run_one_at_a_time(sc, setup, batched, indices) -> tuple[float, float]:
+    """Step each trial alone through AgentController (engine "per_agent"); (seconds, max |dr| [m])
+    against the batched run's trajectory of the same trial, sample by sample."""
+    from companion.sim.engine import simulate
+
+    elapsed = 0.0
+    worst = 0.0
+    for k in indices:
+        one = subset(setup, [k])
+        t0 = time.perf_counter()
+        res = simulate(sc, setup=one, engine="per_agent")
+        elapsed += time.perf_counter() - t0
+        a, b = res.positions[0], batched.positions[k]
+        if a.shape != b.shape or not np.array_equal(res.times, batched.times):
+            raise RuntimeError(f"per-agent and batched recordings differ in shape: {a.shape} vs {b.shape}")
+        worst = max(worst, float(np.max(np.abs(a - b))))
+    return elapsed, worst
 
 
-def run_one_at_a_time(sc, engine_result, trial_indices) -> tuple[float, float]:
-    """Step the given trials one at a time through AgentController; (seconds, max |dr| [m])."""
-    raise NotReady("filled in against the engine")
+def reference_agreement(batched, reference_traj) -> float:
+    """Largest |r_engine - r_reference| [m] at the end of the flight, over trials and agents."""
+    ref_final = reference_traj[-1]  # (B, N, 2)
+    eng_final = batched.positions[:, -1]  # (B, N, 2)
+    return float(np.max(np.linalg.norm(ref_final - eng_final, axis=-1)))
 
 
 def run(ctx) -> BenchmarkResult:
@@ -100,31 +133,41 @@ def run(ctx) -> BenchmarkResult:
 
     p = plan(ctx.quick)
     sc = load(ctx.repo, p.duration_s)
-    steps = int(round(sc.sim.duration / sc.sim.dt))
     result = BenchmarkResult("batched_sim", targets=list(TARGETS))
-    result.facts = {"scenario": SCENARIO, "agents": sc.agents.count, "duration_s": sc.sim.duration,
-                    "dt_s": sc.sim.dt, "steps": steps, "trials_per_repeat": p.trials,
-                    "repeats": p.repeats, "one_at_a_time_trials_per_repeat": p.sample_trials}
-    engine_tps, ref_tps, single_tps, ratio_ref, ratio_single, diffs = [], [], [], [], [], []
+    engine_tps, ref_tps, single_tps, ratio_ref, ratio_single, diffs, agree = [], [], [], [], [], [], []
+    located_engine, located_ref = [], []
+    steps = 0
     for rep in range(p.repeats):
         seed = int(sc.sim.seed) + rep
-        ctx.say(f"  repeat {rep + 1}/{p.repeats}: engine, {p.trials} trials")
-        t_engine, res = run_engine(sc, p.trials, seed)
+        setup = make_setup(sc, p.trials, seed)
+        steps = setup.steps
+        ctx.say(f"  repeat {rep + 1}/{p.repeats}: engine, {p.trials} trials x {setup.steps} steps")
+        t_engine, res = run_engine(sc, setup)
         ctx.say(f"    engine {t_engine:.2f} s; plain reference ...")
-        t_ref, _ = run_reference(sc, res, p.trials)
+        t_ref, ref_traj = run_reference(sc, setup)
         ctx.say(f"    reference {t_ref:.2f} s; one at a time, {p.sample_trials} trials ...")
-        idx = list(range(p.sample_trials))
-        t_single, diff = run_one_at_a_time(sc, res, idx)
-        e, r, s = p.trials / t_engine, p.trials / t_ref, p.sample_trials / t_single
+        idx = list(range(min(p.sample_trials, p.trials)))
+        t_single, diff = run_one_at_a_time(sc, setup, res, idx)
+        ctx.say(f"    one at a time {t_single:.2f} s, max difference {diff:.3g} m")
+        e, r, s1 = p.trials / t_engine, p.trials / t_ref, len(idx) / t_single
         engine_tps.append(e)
         ref_tps.append(r)
-        single_tps.append(s)
+        single_tps.append(s1)
         ratio_ref.append(e / r)
-        ratio_single.append(e / s)
+        ratio_single.append(e / s1)
         diffs.append(diff)
+        agree.append(reference_agreement(res, ref_traj))
+        located_engine.append(sum(1 for m in res.metrics if m.located) / p.trials)
+        located_ref.append(float(np.mean(np.linalg.norm(ref_traj[-1].mean(axis=1) - setup.targets, axis=-1)
+                                         <= res.eps_m)))
+    result.facts = {"scenario": SCENARIO, "agents": sc.agents.count, "duration_s": sc.sim.duration,
+                    "dt_s": sc.sim.dt, "steps": steps, "trials_per_repeat": p.trials,
+                    "repeats": p.repeats, "one_at_a_time_trials_per_repeat": p.sample_trials,
+                    "record_every_steps": RECORD_EVERY,
+                    "order": "engine, reference, one-at-a-time, interleaved per repeat"}
     result.add("batched_sim.engine.trials_per_s", "trials/s", engine_tps, "simulator, batched")
     result.add("batched_sim.engine.seconds_per_1000_trials", "s", [1000.0 / x for x in engine_tps],
-               "simulator: wall time for 1000 trials (extrapolated linearly when fewer ran)")
+               "simulator: wall time for 1000 trials (scaled linearly when fewer ran)")
     result.add("batched_sim.reference.trials_per_s", "trials/s", ref_tps, "plain batched numpy reference")
     result.add("batched_sim.reference.seconds_per_1000_trials", "s", [1000.0 / x for x in ref_tps])
     result.add("batched_sim.one_at_a_time.trials_per_s", "trials/s", single_tps,
@@ -132,8 +175,23 @@ def run(ctx) -> BenchmarkResult:
     result.add("batched_sim.ratio_vs_reference", "x", ratio_ref)
     result.add("batched_sim.ratio_vs_one_at_a_time", "x", ratio_single)
     result.add("batched_sim.max_trajectory_difference", "m", diffs,
-               "largest |r_batched - r_per_agent| over the sampled trials, agents and steps")
+               "largest |r_batched - r_per_agent| over the sampled trials, agents and recorded steps")
+    result.add("batched_sim.reference_final_position_difference", "m", agree,
+               "largest final-position distance engine vs plain reference (different details of "
+               "the reading; a sanity check that both fly the same law)")
+    result.add("batched_sim.engine.located_fraction", "%", [100.0 * x for x in located_engine])
+    result.add("batched_sim.reference.located_fraction", "%", [100.0 * x for x in located_ref],
+               "final centroid within eps of [14] (no rest criterion)")
     result.info += [("batched sim throughput", "batched_sim.engine.trials_per_s", "median"),
                     ("plain reference: 1000 trials", "batched_sim.reference.seconds_per_1000_trials", "median"),
-                    ("one at a time throughput", "batched_sim.one_at_a_time.trials_per_s", "median")]
+                    ("one trial at a time (per-agent path)", "batched_sim.one_at_a_time.trials_per_s", "median"),
+                    ("located fraction: engine / reference",
+                     ["batched_sim.engine.located_fraction", "batched_sim.reference.located_fraction"], "median")]
+    if ctx.profile and not ctx.quick:
+        missed = [o for o in result.outcomes() if o.met is False and "ratio" not in o.measurement
+                  and "difference" not in o.measurement]
+        if missed:
+            small = make_setup(sc, 200, 99)
+            result.profile.append("== cProfile of the batched engine, 200 trials of test 1 ==")
+            result.profile.extend(profile_top(lambda: run_engine(sc, small), top=15))
     return result

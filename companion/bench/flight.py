@@ -1,11 +1,386 @@
-"""Benchmarks 3-5: a virtual swarm in SITL (filled in when the agent and launcher land)."""
+"""Benchmarks 3-5: a virtual swarm flying in SITL (stub + one agent process per drone).
+
+Each flight is `companion swarm` run programmatically (H6's `run_swarm`): the SITL world, N
+`companion run` agent processes at 20 Hz, thesis test 1 resized to N agents, flown for a fixed
+window after every agent is in offboard (`stop_when_located` off). During the flight a sampler
+reads each agent's /proc (RSS, CPU time) once a second, and a profile of one agent (and of the
+SITL world) is taken with py-spy when it is installed. Afterwards the agents' own flight
+records (MCAP, H5's `/agent/tick`) give, per control tick:
+
+- `pose_age_s`: tick start minus the pose sample's receive time, `compute_s`: tick start to
+  after the setpoint went out (and the record row was built), so pose -> setpoint is at most
+  their sum (the setpoint call itself is synchronous: MAVSDK's send returns before the
+  record);
+- `neighbour_age_s`: age of the oldest neighbour state used this tick (local receive clock);
+- `loop_dt_s`: interval since the previous tick, for missed deadlines (interval above 1.5
+  periods, i.e. a tick more than half a period late), and the agent's own `overruns` counter.
+
+Start-up: from each agent process' start to its first control tick in offboard, minus the time
+it spent on the ground waiting for the swarm's start command (which depends on the slowest
+agent, not on this one), from the record's event log times.
+"""
 
 from __future__ import annotations
 
-from companion.bench.results import BenchmarkResult, NotReady
+import asyncio
+import json
+import shutil
+import subprocess
+import tempfile
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from companion.bench import procstat
+from companion.bench.results import BenchmarkResult, NotReady, Target
+
+RATE_HZ = 20.0
+PERIOD_S = 1.0 / RATE_HZ
+LATE_FACTOR = 1.5  # a tick interval above 1.5 periods is a missed deadline
+SCALE_SIZES = (8, 16, 24, 32)
+MISSED_LIMIT = 0.01
+
+TARGETS = [
+    Target("SITL, 6 agents at 20 Hz: pose sample -> setpoint sent, p50",
+           "flight.agents6.pose_to_setpoint_ms", "p50", "<=", 2.0, "ms"),
+    Target("SITL, 6 agents at 20 Hz: pose sample -> setpoint sent, p99",
+           "flight.agents6.pose_to_setpoint_ms", "p99", "<=", 10.0, "ms"),
+    Target("SITL, 6 agents: neighbour data age when used, p99",
+           "flight.agents6.neighbour_age_periods", "p99", "<=", 1.5, "periods"),
+    Target("largest virtual swarm at 20 Hz with < 1 % missed deadlines",
+           "flight.scale.largest_swarm", "value", ">=", 32.0, "agents"),
+    Target("agent resident memory in flight (largest of 6 agents)",
+           "flight.agents6.agent_rss_mb", "max", "<=", 100.0, "MB"),
+]
+
+
+@dataclass
+class Flight:
+    """What one SITL flight produced."""
+
+    agents: int
+    window_s: float
+    ok: bool = False
+    error: str = ""
+    ticks: dict[int, list[dict]] = field(default_factory=dict)  # agent id -> offboard tick rows
+    events: dict[int, list[tuple[float, str]]] = field(default_factory=dict)  # (wall s, text)
+    proc: dict[str, list[procstat.ProcSample]] = field(default_factory=dict)  # "agent-3", "sitl"
+    started_wall: dict[str, float] = field(default_factory=dict)  # process start [wall s]
+    start_cmd_wall: float | None = None
+    machine_cpu: tuple[float, float, float] | None = None  # (cpu_s start, cpu_s end, wall s)
+    profiles: dict[str, list[str]] = field(default_factory=dict)
+    launch_to_start_s: float | None = None
+    all_offboard_s: float | None = None
+
+
+def _wall_from_monotonic(mono: float) -> float:
+    return time.time() - (time.monotonic() - mono)
+
+
+async def _sampler(ctx, flight: Flight, window_s: float, settle_s: float) -> None:
+    """Wait until every agent flies offboard, then sample /proc once a second for the window."""
+    deadline = time.monotonic() + 120.0
+    while time.monotonic() < deadline:
+        states = ctx.observer.latest()
+        if len(states) == len(ctx.plans) and all(s.phase == "offboard" for s in states.values()):
+            break
+        await asyncio.sleep(0.2)
+    await asyncio.sleep(settle_s)
+    pids = {f"agent-{p.agent_id}": ctx.agents[p.index].pid for p in ctx.plans}
+    pids["sitl"] = ctx.sitl.pid
+    c0, w0 = procstat.machine_cpu_s(), time.monotonic()
+    end = time.monotonic() + window_s
+    while time.monotonic() < end:
+        for name, pid in pids.items():
+            s = procstat.sample(pid)
+            if s is not None:
+                flight.proc.setdefault(name, []).append(s)
+        await asyncio.sleep(1.0)
+    flight.machine_cpu = (c0, procstat.machine_cpu_s(), time.monotonic() - w0)
+
+
+async def _profile(ctx, flight: Flight, seconds: float, settle_s: float) -> None:
+    """py-spy on one agent and on the SITL world while all fly (skipped without py-spy)."""
+    spy = shutil.which("py-spy") or str(Path(__import__("sys").executable).with_name("py-spy"))
+    if not Path(spy).exists():
+        flight.profiles["note"] = ["py-spy not installed: no profile"]
+        return
+    deadline = time.monotonic() + 120.0
+    while time.monotonic() < deadline:
+        states = ctx.observer.latest()
+        if len(states) == len(ctx.plans) and all(s.phase == "offboard" for s in states.values()):
+            break
+        await asyncio.sleep(0.2)
+    await asyncio.sleep(settle_s)
+    targets = {f"agent-{ctx.plans[0].agent_id}": ctx.agents[ctx.plans[0].index].pid, "sitl": ctx.sitl.pid}
+    out_dir = Path(tempfile.mkdtemp(prefix="bench-pyspy-"))
+    procs = {}
+    for name, pid in targets.items():
+        out = out_dir / f"{name}.txt"
+        procs[name] = (await asyncio.create_subprocess_exec(
+            spy, "record", "-p", str(pid), "-d", str(int(seconds)), "-r", "200", "-f", "raw",
+            "--nonblocking", "-o", str(out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE), out)
+    for name, (proc, out) in procs.items():
+        _, err = await proc.communicate()
+        if out.exists():
+            flight.profiles[name] = summarise_collapsed(out.read_text())
+        else:
+            flight.profiles[name] = [f"py-spy failed: {err.decode(errors='replace')[-300:]}"]
+    shutil.rmtree(out_dir, ignore_errors=True)
+
+
+def summarise_collapsed(text: str, top: int = 12) -> list[str]:
+    """Top functions of py-spy's raw (collapsed-stack) output, by own and by inclusive share."""
+    own: Counter = Counter()
+    incl: Counter = Counter()
+    total = 0
+    for line in text.splitlines():
+        stack, _, count = line.rpartition(" ")
+        if not stack or not count.isdigit():
+            continue
+        n = int(count)
+        total += n
+        frames = stack.split(";")
+        own[frames[-1]] += n
+        for f in set(frames):
+            incl[f] += n
+    if not total:
+        return ["(no samples: the process was idle or py-spy could not read it)"]
+    lines = [f"-- py-spy: {total} samples; top by own time (% of samples)"]
+    lines += [f"{100.0 * c / total:5.1f} %  {f}" for f, c in own.most_common(top)]
+    lines.append("-- top by inclusive time (% of samples)")
+    lines += [f"{100.0 * c / total:5.1f} %  {f}" for f, c in incl.most_common(top)]
+    return lines
+
+
+def fly(repo: Path, agents: int, window_s: float, *, profile_s: float = 0.0, log=print) -> Flight:
+    """One SITL flight of `agents` agents; `window_s` of measurement once all fly offboard."""
+    from companion.app.records import read_records
+    from companion.swarm.launcher import LaunchError, SwarmOptions, TimedAction
+    from companion.swarm.procs import ProcessSupervisor
+
+    flight = Flight(agents, window_s)
+    run_dir = Path(tempfile.mkdtemp(prefix=f"bench-flight-{agents}-"))
+    settle_s = 1.0
+    # mission timeout counts from the start command: takeoff + offboard entry + window
+    takeoff_allowance_s = 30.0 + 0.5 * agents
+
+    def stamp(ctx) -> None:
+        flight.start_cmd_wall = _wall_from_monotonic(ctx.t_start)
+        for p in ctx.plans:
+            flight.started_wall[f"agent-{p.agent_id}"] = _wall_from_monotonic(ctx.agents[p.index].started_at)
+
+    actions = [TimedAction(0.0, stamp, "bench: stamp"),
+               TimedAction(0.0, lambda ctx: _sampler(ctx, flight, window_s, settle_s), "bench: sampler")]
+    if profile_s > 0:
+        actions.append(TimedAction(0.0, lambda ctx: _profile(ctx, flight, profile_s, settle_s + 1.0),
+                                   "bench: profile"))
+
+    opts = SwarmOptions(agents=agents, timeout_s=takeoff_allowance_s + window_s + settle_s + 2.0,
+                        run_dir=run_dir, rate_hz=RATE_HZ, stop_when_located=False,
+                        startup_timeout_s=60.0 + 3.0 * agents, actions=actions)
+    sup = ProcessSupervisor()
+    t0 = time.monotonic()
+    try:
+        res = run_swarm_until(opts, sup, lambda: flight.machine_cpu is not None)
+    except LaunchError as exc:
+        flight.error = f"launch failed: {exc}"
+        return flight
+    finally:
+        sup.kill_all_now()
+    log(f"    flight of {agents}: {time.monotonic() - t0:.0f} s wall, exit {res.exit_code}")
+    flight.launch_to_start_s = res.wall_launch_to_start_s
+    flight.all_offboard_s = res.t_all_offboard_s
+    for path in res.records:
+        if path.suffix != ".mcap":
+            continue
+        rows = [msg for topic, msg in read_records(path) if topic == "/agent/tick"]
+        if rows:
+            aid = int(rows[0]["agent"])
+            flight.ticks[aid] = rows
+            flight.events[aid] = read_event_times(path)
+    flight.ok = bool(flight.ticks) and flight.machine_cpu is not None
+    if not flight.ok:
+        flight.error = f"no flight records or no samples (exit {res.exit_code}, error {res.error})"
+    return flight
+
+
+def read_event_times(path: Path) -> list[tuple[float, str]]:
+    """(wall time [s], text) of each /agent/event, from the MCAP log time."""
+    from mcap.reader import make_reader
+
+    out = []
+    with open(path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(topics=["/agent/event"]):
+            out.append((message.log_time / 1e9, json.loads(message.data).get("text", "")))
+    return out
+
+
+def run_swarm_until(opts, sup, done):
+    """run_swarm, but end the mission (land) as soon as `done()`: a watcher action makes the
+    launcher's flight loop see every agent's work as finished by shortening its timeout."""
+    from companion.swarm.cli import run_swarm
+    from companion.swarm.launcher import TimedAction
+
+    async def watch(ctx) -> None:
+        while not done():
+            await asyncio.sleep(0.2)
+        opts.timeout_s = ctx.mission_time()  # the flight loop checks t >= timeout_s each pass
+
+    opts.actions.append(TimedAction(0.0, watch, "bench: end after the window"))
+    return run_swarm(opts, sup, None)
+
+
+# ------------------------------------------------------------------------------- analysis
+
+def tick_arrays(flight: Flight, skip_s: float = 1.0) -> dict[str, np.ndarray]:
+    """Concatenate every agent's offboard ticks after the first skip_s of mission time."""
+    keys = ("pose_age_s", "compute_s", "neighbour_age_s", "loop_dt_s")
+    out: dict[str, list[float]] = {k: [] for k in keys}
+    for rows in flight.ticks.values():
+        for r in rows:
+            if r.get("t", 0.0) < skip_s or r.get("action") != "FLY":
+                continue
+            if any(r.get(k) is None for k in keys):
+                continue
+            for k in keys:
+                out[k].append(float(r[k]))
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def missed_fraction(flight: Flight, skip_s: float = 1.0) -> tuple[float, float, int]:
+    """(late-tick fraction, agent-counted overrun fraction, ticks) over all agents."""
+    late = ticks = overruns = 0
+    for rows in flight.ticks.values():
+        rows = [r for r in rows if r.get("t", 0.0) >= skip_s and r.get("loop_dt_s") is not None]
+        if len(rows) < 2:
+            continue
+        ticks += len(rows)
+        late += sum(1 for r in rows if r["loop_dt_s"] > LATE_FACTOR * PERIOD_S)
+        overruns += max(0, int(rows[-1].get("overruns") or 0) - int(rows[0].get("overruns") or 0))
+    if not ticks:
+        return float("nan"), float("nan"), 0
+    return late / ticks, overruns / ticks, ticks
+
+
+def cpu_per_agent(flight: Flight) -> list[float]:
+    """Each agent's CPU use over the window [% of one core]."""
+    out = []
+    for name, samples in flight.proc.items():
+        if name.startswith("agent-") and len(samples) >= 2:
+            dt = (len(samples) - 1) * 1.0
+            out.append(100.0 * (samples[-1].cpu_s - samples[0].cpu_s) / dt)
+    return out
+
+
+def startup_times(flight: Flight) -> list[float]:
+    """Process start -> first offboard tick, minus the wait on the ground for the start command."""
+    out = []
+    for aid, events in flight.events.items():
+        started = flight.started_wall.get(f"agent-{aid}")
+        rows = flight.ticks.get(aid) or []
+        if started is None or not rows or flight.start_cmd_wall is None:
+            continue
+        ready = next((t for t, text in events if text.startswith("ready")), None)
+        first_tick = next((t for t, text in events if text.startswith("offboard")), None)
+        if ready is None or first_tick is None:
+            continue
+        waiting = max(0.0, flight.start_cmd_wall - ready)
+        out.append(first_tick - started - waiting)
+    return out
 
 
 def run(ctx) -> BenchmarkResult:
-    import companion.app  # noqa: F401
+    import companion.app.agent  # noqa: F401 - ImportError: agent not landed
+    import companion.swarm.launcher  # noqa: F401
+    import sitl.cli  # noqa: F401
 
-    raise NotReady("benchmark not written yet")
+    result = BenchmarkResult("flight", targets=list(TARGETS))
+    window = 4.0 if ctx.quick else 20.0
+    sizes = () if ctx.quick else SCALE_SIZES
+    n_main = 2 if ctx.quick else 6
+    result.facts = {"rate_hz": RATE_HZ, "window_s": window, "scenario": "paper-test1 resized",
+                    "late_tick": f"interval > {LATE_FACTOR} periods", "scale_sizes": list(sizes)}
+    ctx.say(f"  SITL flight with {n_main} agents, {window:.0f} s window")
+    main = fly(ctx.repo, n_main, window, profile_s=0.0 if ctx.quick else 5.0, log=ctx.say)
+    if not main.ok:
+        raise NotReady(f"the {n_main}-agent SITL flight did not produce records: {main.error}")
+    key = f"flight.agents{n_main}"
+    a = tick_arrays(main)
+    if a["pose_age_s"].size == 0:
+        raise NotReady("flight records have no FLY ticks with timing fields")
+    result.add(f"{key}.pose_to_setpoint_ms", "ms", 1000.0 * (a["pose_age_s"] + a["compute_s"]),
+               "pose receive -> setpoint sent (upper bound: pose age at tick start + tick compute)")
+    result.add(f"{key}.pose_age_ms", "ms", 1000.0 * a["pose_age_s"], "pose age at tick start")
+    result.add(f"{key}.tick_compute_ms", "ms", 1000.0 * a["compute_s"],
+               "tick start -> setpoint sent and record row built")
+    result.add(f"{key}.neighbour_age_ms", "ms", 1000.0 * a["neighbour_age_s"],
+               "oldest neighbour state used, age at use")
+    result.add(f"{key}.neighbour_age_periods", "periods", a["neighbour_age_s"] / PERIOD_S)
+    result.add(f"{key}.tick_interval_ms", "ms", 1000.0 * a["loop_dt_s"])
+    late, over, nt = missed_fraction(main)
+    result.add(f"{key}.missed_deadlines", "%", [100.0 * late], f"{nt} ticks")
+    rss = [s.rss_mb for name, ss in main.proc.items() if name.startswith("agent-") for s in ss]
+    if rss:
+        result.add(f"{key}.agent_rss_mb", "MB", rss, "VmRSS of each agent, sampled once a second in flight")
+    cpu = cpu_per_agent(main)
+    if cpu:
+        result.add(f"{key}.agent_cpu_percent", "% core", cpu)
+    st = startup_times(main)
+    if st:
+        result.add(f"{key}.startup_to_first_setpoint_s", "s", st,
+                   "process start -> first offboard tick, minus the wait for the start command")
+    if main.launch_to_start_s is not None:
+        result.add(f"{key}.launch_to_all_ready_s", "s", [main.launch_to_start_s],
+                   "companion swarm launch -> every agent connected and waiting for start")
+    result.info += [
+        (f"SITL {n_main} agents: pose age at tick start / tick compute", [f"{key}.pose_age_ms", f"{key}.tick_compute_ms"], "median,p99"),
+        (f"SITL {n_main} agents: neighbour data age", f"{key}.neighbour_age_ms", "median,p99"),
+        (f"SITL {n_main} agents: missed deadlines", f"{key}.missed_deadlines", "value"),
+        (f"agent CPU in flight ({n_main} agents)", f"{key}.agent_cpu_percent", "median"),
+        ("agent RSS in flight", f"{key}.agent_rss_mb", "median,max"),
+        ("start-up to first setpoint (own time, without the wait for start)", f"{key}.startup_to_first_setpoint_s", "median,max"),
+        ("launch to all agents waiting for start", f"{key}.launch_to_all_ready_s", "value"),
+    ]
+    for name, lines in main.profiles.items():
+        result.profile.append(f"== py-spy, {name}, {n_main}-agent flight ==")
+        result.profile.extend(lines)
+    largest = 0
+    for n in sizes:
+        ctx.say(f"  scale: {n} agents")
+        fl = fly(ctx.repo, n, window, profile_s=5.0 if n == sizes[-1] else 0.0, log=ctx.say)
+        if not fl.ok:
+            result.notes.append(f"scale {n} agents: {fl.error}")
+            break
+        late, over, nt = missed_fraction(fl)
+        result.add(f"flight.scale.agents{n}.missed_deadlines", "%", [100.0 * late], f"{nt} ticks")
+        result.add(f"flight.scale.agents{n}.agent_overruns", "%", [100.0 * over])
+        cpu = cpu_per_agent(fl)
+        if cpu:
+            result.add(f"flight.scale.agents{n}.agent_cpu_percent", "% core", cpu)
+        if fl.machine_cpu is not None:
+            c0, c1, w = fl.machine_cpu
+            result.add(f"flight.scale.agents{n}.machine_cpu_percent", "% machine",
+                       [100.0 * (c1 - c0) / w / max(1, len(__import__('os').sched_getaffinity(0)))])
+        sitl_cpu = fl.proc.get("sitl", [])
+        if len(sitl_cpu) >= 2:
+            result.add(f"flight.scale.agents{n}.sitl_cpu_percent", "% core",
+                       [100.0 * (sitl_cpu[-1].cpu_s - sitl_cpu[0].cpu_s) / (len(sitl_cpu) - 1)])
+        if late < MISSED_LIMIT:
+            largest = n
+        for name, lines in fl.profiles.items():
+            result.profile.append(f"== py-spy, {name}, {n}-agent flight ==")
+            result.profile.extend(lines)
+    if sizes:
+        result.add("flight.scale.largest_swarm", "agents", [float(largest)],
+                   f"largest of {list(sizes)} with < {100 * MISSED_LIMIT:g} % late ticks")
+        result.info.append((f"missed deadlines at {'/'.join(map(str, sizes))} agents",
+                            [f"flight.scale.agents{n}.missed_deadlines" for n in sizes], "value"))
+        result.info.append((f"agent CPU at {'/'.join(map(str, sizes))} agents",
+                            [f"flight.scale.agents{n}.agent_cpu_percent" for n in sizes], "median"))
+        result.info.append((f"machine CPU at {'/'.join(map(str, sizes))} agents",
+                            [f"flight.scale.agents{n}.machine_cpu_percent" for n in sizes], "value"))
+    return result
