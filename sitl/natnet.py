@@ -63,6 +63,7 @@ DATASET_RIGID_BODY = 1
 class RigidBodyDef:
     id: int
     name: str
+    vehicle: int | None = None     # 0-based vehicle index, for bodies that are vehicles
 
 
 @dataclass(frozen=True)
@@ -203,7 +204,7 @@ class NatNetServer:
                 "multicast_group": self.group if self.multicast else None,
                 "rate_hz": self.rate_hz, "natnet_version": ".".join(map(str, NATNET_VERSION)),
                 "up_axis": "y",
-                "rigid_bodies": [{"id": d.id, "name": d.name} for d in self.definitions()]}
+                "rigid_bodies": [{"id": d.id, "name": d.name, "vehicle": d.vehicle} for d in self.definitions()]}
 
     def _on_command(self, data: bytes, addr) -> None:
         if len(data) < 4 or self._cmd is None:

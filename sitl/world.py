@@ -217,7 +217,7 @@ class World:
                           "mavlink_port": self.options.base_port + v.config.index,
                           "local_port": ep.transport.get_extra_info("sockname")[1] if ep.transport else None,
                           "start": [float(c) for c in v.config.start],
-                          "mocap_name": v.config.body_name, "mocap_id": v.config.index + 1,
+                          "rigid_body_name": v.config.body_name, "rigid_body_id": v.config.index + 1,
                           "dynamics": v.config.dynamics.model}
                          for v, ep in zip(self.vehicles, self.endpoints)],
             "natnet": self.natnet.info() if self.natnet else None,
@@ -251,7 +251,7 @@ class World:
     # ------------------------------------------------------------------ mocap
 
     def _mocap_definitions(self) -> list[RigidBodyDef]:
-        defs = [RigidBodyDef(v.config.index + 1, v.config.body_name)
+        defs = [RigidBodyDef(v.config.index + 1, v.config.body_name, v.config.index)
                 for v, f in zip(self.vehicles, self.faults) if not f.killed]
         base = 101
         for j, _ in enumerate(self.layout.obstacles):
