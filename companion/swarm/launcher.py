@@ -70,13 +70,20 @@ def python_entry(module: str, function: str = "main") -> list[str]:
 
 @dataclass
 class TimedAction:
-    """Something a test (or a demo) does `at_s` seconds after the start command.
+    """Something a test (or a demo) does `at_s` seconds after the start command
+    (`after="start"`) or after every agent is flying offboard (`after="offboard"`).
 
     `run(ctx)` may be a plain function or a coroutine function; ctx is the SwarmContext."""
 
     at_s: float
     run: Callable[["SwarmContext"], Any | Awaitable[Any]]
     name: str = "action"
+    after: str = "start"  # "start" | "offboard"
+
+    def due(self, t: float, t_offboard: float | None) -> bool:
+        if self.after == "offboard":
+            return t_offboard is not None and t - t_offboard >= self.at_s
+        return t >= self.at_s
 
 
 @dataclass
@@ -112,6 +119,7 @@ class SwarmContext:
     sitl: Child
     observer: SwarmObserver
     run_dir: Path
+    swarm_name: str = ""
     t_start: float | None = None        # time.monotonic() of the start command
     notes: dict[str, Any] = field(default_factory=dict)  # actions leave results here
 
@@ -276,22 +284,27 @@ class Launcher:
                     env=env, tier=1)
                 res.logs[f"agent-{p.agent_id}"] = run_dir / "logs" / f"agent-{p.agent_id}.log"
             ctx = SwarmContext(scenario=scenario, ports=ports, ready=ready, plans=plans,
-                               agents=agents, sitl=sitl, observer=observer, run_dir=run_dir)
+                               agents=agents, sitl=sitl, observer=observer, run_dir=run_dir,
+                               swarm_name=swarm_name)
             self.say(f"[swarm] {n} agents of {scenario.name} starting; run directory {run_dir}")
             if opts.on_agents_started is not None:
                 opts.on_agents_started(ctx)
             await self._wait_ready(ctx)
             ctx.t_start = time.monotonic()
             res.wall_launch_to_start_s = ctx.t_start - t_launch
-            self.say(f"[swarm] all {n} agents airborne and waiting after "
+            self.say(f"[swarm] all {n} agents ready (on the ground, waiting) after "
                      f"{res.wall_launch_to_start_s:.1f} s: start")
             track = await self._fly(ctx)
+            res.notes["sitl_status_at_end"] = await _sitl_status(ctx)
             if res.wall_start_to_located_s is not None:
                 res.wall_launch_to_located_s = res.wall_launch_to_start_s + res.wall_start_to_located_s
             await self._land(ctx)
             res.notes.update(ctx.notes)
         finally:
             await asyncio.shield(self.sup.stop_all())
+            stats = getattr(observer, "stats", None)
+            if stats is not None:
+                res.notes["observer_mesh_stats"] = stats
             observer.close()
         res.sitl_exit_code = sitl.returncode
         res.agent_exit_codes = {p.agent_id: agents[p.index].returncode for p in plans}
@@ -323,7 +336,7 @@ class Launcher:
         deadline = time.monotonic() + self.opts.startup_timeout_s
         ids = {p.agent_id for p in ctx.plans}
         while True:
-            self._check_children(ctx, "every agent to be airborne and waiting for start")
+            self._check_children(ctx, "every agent to be ready for start")
             alive = ctx.observer.alive_ids()
             states = ctx.observer.latest()
             self._record_phases(ctx, states)
@@ -346,7 +359,7 @@ class Launcher:
         opts, res = self.opts, self.result
         plans = ctx.plans
         track = TrackRecorder(tuple(str(p.agent_id) for p in plans))
-        pending = sorted(opts.actions, key=lambda a: a.at_s)
+        pending = list(opts.actions)
         action_tasks: list[asyncio.Task[Any]] = []
         next_view = next_judge = 0.0
         last_start_resend = time.monotonic()
@@ -365,8 +378,8 @@ class Launcher:
                         and now - last_start_resend > 1.0 and t < 10.0):
                     ctx.observer.send_command("start")
                     last_start_resend = now
-                while pending and pending[0].at_s <= t:
-                    action = pending.pop(0)
+                for action in [a for a in pending if a.due(t, res.t_all_offboard_s)]:
+                    pending.remove(action)
                     self.say(f"[swarm] t={t:.1f} s: {action.name}")
                     outcome = action.run(ctx)
                     if inspect.isawaitable(outcome):
@@ -488,6 +501,16 @@ class Launcher:
         res.collision = bool(metrics.collision) or bool(
             evaluate_trajectory(scenario, times, _fill_nan(positions)).collision)
         res.exit_code = 0 if res.located and not res.collision else 1
+
+
+async def _sitl_status(ctx: SwarmContext) -> dict[str, Any] | None:
+    """The SITL world's own view of its vehicles (truth, not what agents say), or None."""
+    try:
+        from sitl.faults import query_status
+
+        return await asyncio.to_thread(query_status, int(ctx.ready["control_port"]))
+    except Exception as exc:  # a status query must never end a flight
+        return {"error": repr(exc)}
 
 
 def _fill_nan(positions: np.ndarray) -> np.ndarray:

@@ -50,7 +50,7 @@ class MeshObserver:
                 position=(float(st.position[0]), float(st.position[1])),
                 phase=st.phase, modes=modes, neighbours=st.neighbours,
                 avoiding=bool(st.avoiding),
-                loop_hz=st.loop_hz if st.loop_hz is not None else rate.rate(),
+                loop_hz=rate.rate() or st.loop_hz,  # measured from seq, else what it reports
             )
         return out
 
