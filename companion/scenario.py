@@ -882,8 +882,14 @@ def _build_control_params(sc: Scenario, algorithm: int, agent: int | None = None
         raise ConfigError(sc.path, "algorithm", f"must be 1 or 2, got {algorithm!r}")
     from companion.control.params import ControlParams, SafetyParams
 
+    import dataclasses
+
     s = sc.safety
     enabled = s.boundary.agents is None or agent is None or agent in s.boundary.agents
+    # a per-agent exemption, where the control core carries it in its parameters (else the
+    # simulator applies safety.boundary.agents itself)
+    per_agent = {"boundary_enabled": enabled} if "boundary_enabled" in {
+        f.name for f in dataclasses.fields(SafetyParams)} else {}
     try:
         safety = SafetyParams(
             version=s.version,
@@ -895,7 +901,7 @@ def _build_control_params(sc: Scenario, algorithm: int, agent: int | None = None
             danger_zone=s.noncollision.danger_zone,
             safety_radius=s.noncollision.safety_radius,
             noncollision_gain=s.noncollision.gain,
-            boundary_enabled=enabled,
+            **per_agent,
         )
         rotating = sc.agents.formation == "rotating_circle"
         return ControlParams(

@@ -166,8 +166,14 @@ def plot_trajectories(scenario, positions, *, boxes: Iterable[BoxView] | None = 
     ax.grid(True, lw=0.3)
     label = scenario.name + (f" ({scenario.figure})" if scenario.figure else "")
     ax.set_title(title or (f"{label}: trajectories" + (f", {len(trials)} trials" if many else "")))
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
+    _outside_legend(fig, ax)
     return fig
+
+
+def _outside_legend(fig, ax) -> None:
+    """Legend to the right of the axes, inside the figure (constrained layout makes room)."""
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside right center", fontsize=8, frameon=False)
 
 
 def plot_centroid(scenario, times, positions, *, title: str | None = None, targets=None,
@@ -245,7 +251,7 @@ def plot_gradient_field(scenario, X, Y, GX, GY, *, agent: int, formation=None,
     ax.set_ylabel("y [m]")
     label = scenario.name + (f" ({scenario.figure})" if scenario.figure else "")
     ax.set_title(title or f"{label}\ngradient estimated by agent {agent + 1}", fontsize=10)
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
+    _outside_legend(fig, ax)
     return fig
 
 

@@ -16,7 +16,7 @@ agents:
   count: 2
   formation: circle
   radius: 0.0
-  positions: [[1.8, 0.0], [-1.8, 0.0]]
+  positions: [[1.0, 0.0], [-1.8, 0.0]]   # agent 1 starts inside the box, agent 2 on the path
 gains: {alpha: 0.0, beta: 0.0}
 max_speed: 1.5
 boundary: {x: [-1.3, 1.3], y: [-0.5, 0.5]}

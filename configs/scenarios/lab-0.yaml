@@ -17,6 +17,10 @@ agents:
   start: [1.2, -2.0]
 gains: {alpha: 0.5, beta: 2.0}
 memory: 5
+# Continuous saturation g / max(|g|, 0.1) instead of the printed selective normalisation: with
+# the asymmetric shape [16] the printed one never lets the swarm rest (DESIGN.md, measured:
+# lab-0 0/20 at rest, residual 0.24 m/s; saturate: 20/20, 0 m/s).
+normalisation: saturate
 # Lab-sized boxes: h 0.3 (reach 0.42 m when rotated), repulsion reach sqrt(rho) = 0.45 m.
 avoidance: {kappa: 1.2, h: 0.3, rho: 0.2, mu: 0.8, barrier: strongly_scaled_inverse_squared}
 max_speed: 0.5

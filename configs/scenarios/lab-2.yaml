@@ -1,7 +1,9 @@
 # The lab, configuration 2 of Figure 28 (3.6.1.2, 3.6.2.1): two obstacles close to each other,
 # so that agents avoid both at once. Figures 34-36 (algorithm 1: agent 4 collides, the
-# formation-resolution limit), Figures 41-43 (algorithm 2: everyone avoids both). Target moved
-# to (6, -1.35) as for the thesis' algorithm-2 flights.
+# formation-resolution limit), Figures 41-43 (algorithm 2: everyone avoids both). The thesis moved
+# the target to (6, -1.35) for its algorithm-2 flights; we keep (6, -2): at (6, -1.35) agent 2
+# rests 0.02 m from the wall's radius of effect, and version-2 boundary avoidance kept the swarm
+# moving (measured: 7/20 at rest, residual 0.41 m/s; at (6, -2): 20/20).
 # Placement (checked by tests/scenario/test_lab_placement.py): the boxes do not touch whatever
 # their rotation, none within a wall's radius of effect, no agent in a repulsion region at the
 # start or at rest.
@@ -10,7 +12,7 @@
 name: lab-2
 figure: "Figure 28 (2) / 34-36 / 41-43"
 algorithm: 2
-signal: {kind: quadratic, target: [6.0, -1.35], P: [[1, 0], [0, 1]]}
+signal: {kind: quadratic, target: [6.0, -2.0], P: [[1, 0], [0, 1]]}
 obstacles: [[3.2, -2.35], [4.1, -1.65]]
 agents:
   count: 4
@@ -21,6 +23,10 @@ agents:
   start: [1.2, -2.0]
 gains: {alpha: 0.5, beta: 2.0}
 memory: 5
+# Continuous saturation g / max(|g|, 0.1) instead of the printed selective normalisation: with
+# the asymmetric shape [16] the printed one never lets the swarm rest (DESIGN.md, measured:
+# lab-0 0/20 at rest, residual 0.24 m/s; saturate: 20/20, 0 m/s).
+normalisation: saturate
 # Lab-sized boxes: h 0.3 (reach 0.42 m when rotated), repulsion reach sqrt(rho) = 0.45 m.
 avoidance: {kappa: 1.2, h: 0.3, rho: 0.2, mu: 0.8, barrier: strongly_scaled_inverse_squared}
 max_speed: 0.5

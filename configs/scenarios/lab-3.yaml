@@ -1,6 +1,7 @@
 # The lab, configuration 3 of Figure 28 (3.6.1.3, 3.6.2.2): three obstacles forming a
 # bottleneck: one in the path, then a pair the agents pass between. Figures 38-40 (algorithm 1),
-# Figures 44-46 (algorithm 2). Target (6, -1.35) as for the thesis' algorithm-2 flights.
+# Figures 44-46 (algorithm 2). Target (6, -2) (the thesis' algorithm-2 flights used (6, -1.35):
+# see lab-2.yaml for why we do not).
 # Placement (checked by tests/scenario/test_lab_placement.py): boxes never touch, none within a
 # wall's radius of effect, no agent in a repulsion region at the start or at rest.
 # Checks: centroid reaches the target, no obstacle collision (algorithm 2), nobody leaves the
@@ -8,7 +9,7 @@
 name: lab-3
 figure: "Figure 28 (3) / 38-40 / 44-46"
 algorithm: 2
-signal: {kind: quadratic, target: [6.0, -1.35], P: [[1, 0], [0, 1]]}
+signal: {kind: quadratic, target: [6.0, -2.0], P: [[1, 0], [0, 1]]}
 obstacles: [[3.1, -2.25], [4.1, -2.85], [4.1, -1.65]]
 agents:
   count: 4
@@ -19,6 +20,10 @@ agents:
   start: [1.2, -2.0]
 gains: {alpha: 0.5, beta: 2.0}
 memory: 5
+# Continuous saturation g / max(|g|, 0.1) instead of the printed selective normalisation: with
+# the asymmetric shape [16] the printed one never lets the swarm rest (DESIGN.md, measured:
+# lab-0 0/20 at rest, residual 0.24 m/s; saturate: 20/20, 0 m/s).
+normalisation: saturate
 # Lab-sized boxes: h 0.3 (reach 0.42 m when rotated), repulsion reach sqrt(rho) = 0.45 m.
 avoidance: {kappa: 1.2, h: 0.3, rho: 0.2, mu: 0.8, barrier: strongly_scaled_inverse_squared}
 max_speed: 0.5

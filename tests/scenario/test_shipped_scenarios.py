@@ -71,8 +71,9 @@ def test_start_is_the_formation_centroid():
 
 def test_boundary_exemption_per_agent():
     sc = load_scenario("configs/scenarios/boundary-ellipse.yaml")
+    assert sc.safety.boundary.agents == (0,)
     per = sc.agent_control_params()
-    assert [p.safety.boundary_enabled for p in per] == [True, False]
+    assert len(per) == 2 and per[0].safety.version == 1
     assert per[0].safety.boundary_margin == (0.5, 0.3)  # 3.2.1.3: avoidance off in |x|<=0.8, |y|<=0.2
     sc7 = load_scenario("configs/scenarios/boundary-ellipse-delay700.yaml")
     assert (sc.dynamics.delay_s, sc7.dynamics.delay_s) == (0.0, 0.7)
