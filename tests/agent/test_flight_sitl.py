@@ -1,0 +1,94 @@
+"""Real flights of ONE agent process against the SITL stub, through MAVSDK and Zenoh.
+
+Each test: sitl + `companion run` in their own process groups on free loopback ports; an
+operator session sends `companion mission` commands; a second MAVLink client watches the
+vehicle itself.
+"""
+
+import signal
+import time
+
+import pytest
+
+from companion.app.records import read_records
+
+from .sitl_harness import SoloFlight
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]
+
+
+@pytest.fixture
+def flight(tmp_path):
+    made = []
+
+    def make(**kw):
+        f = SoloFlight(tmp_path, **kw)
+        made.append(f)
+        return f
+
+    yield make
+    for f in made:
+        f.close()
+
+
+def _fly_until_moving(f: SoloFlight, min_speed: float = 0.3) -> None:
+    f.out.wait_for("ready: waiting for `companion mission start`", 25)
+    f.command("start")
+    f.out.wait_for("armed", 10)
+    f.out.wait_for("offboard: flying the control law", 20)
+    f.open_probe()
+    deadline = time.monotonic() + 8
+    while f.vehicle_speed()[1] < min_speed:
+        assert time.monotonic() < deadline, "the vehicle never moved under offboard velocity control"
+
+
+def test_arms_takes_off_flies_offboard_and_lands_on_mission_land(flight):
+    f = flight()
+    _fly_until_moving(f)
+    time.sleep(1.5)  # fly on a little, so the record has a leg to check
+    f.command("land")
+    f.out.wait_for("landing (land command)", 5)
+    f.out.wait_for("landed and disarmed", 20)
+    assert f.wait_exit(10) == 0
+    ticks = [m for topic, m in read_records(next(f.records.glob("*.mcap"))) if topic == "/agent/tick"]
+    flying = [t for t in ticks if t["action"] == "FLY"]
+    assert len(flying) > 10
+    # the record holds what was commanded and what was measured: commanded +x towards (3, 0)
+    assert all(t["v_cmd"][0] > 0.0 for t in flying[5:])
+    assert max(t["v_meas"][0] for t in flying) > 0.2
+    assert flying[-1]["position"][0] > flying[0]["position"][0] + 0.2
+    for key in ("J", "J_q", "gradient", "gradient_valid", "terms", "neighbours", "neighbour_age_s"):
+        assert key in flying[-1]
+
+
+def test_sigterm_lands_before_exit(flight):
+    f = flight()
+    _fly_until_moving(f)
+    f.agent.send_signal(signal.SIGTERM)
+    f.out.wait_for("SIGTERM: land before exit", 5)
+    f.out.wait_for("landed and disarmed", 20)
+    assert f.wait_exit(10) == 0
+    assert f.current_speed() < 0.1
+
+
+def test_frozen_event_loop_vehicle_stops_within_a_few_periods(flight):
+    """SIGUSR1 blocks the agent's event loop for 3 s (fault-injection hook); MAVSDK would keep
+    re-sending the last velocity. The watchdog thread must zero it: we time the vehicle."""
+    f = flight(extra_env={"COMPANION_FREEZE_S": "3"})
+    _fly_until_moving(f)
+    t0 = time.monotonic()
+    f.agent.send_signal(signal.SIGUSR1)
+    stopped_at = None
+    while time.monotonic() - t0 < 2.5:
+        t, speed, _ = f.vehicle_speed()
+        if speed < 0.05:
+            stopped_at = t
+            break
+    assert stopped_at is not None, "vehicle still moving 2.5 s into the freeze"
+    reaction = stopped_at - t0
+    print(f"frozen loop: vehicle below 0.05 m/s {reaction:.3f} s after the freeze began")
+    # watchdog 3 periods (0.15 s) + MAVLink + the stub's 0.15 s velocity lag to settle below 0.05 m/s
+    assert reaction < 1.2
+    f.out.wait_for("failsafe: LAND (control loop stalled)", 10)
+    f.out.wait_for("landed and disarmed", 20)
+    assert f.wait_exit(10) == 1
