@@ -92,3 +92,39 @@ def test_frozen_event_loop_vehicle_stops_within_a_few_periods(flight):
     f.out.wait_for("failsafe: LAND (control loop stalled)", 10)
     f.out.wait_for("landed and disarmed", 20)
     assert f.wait_exit(10) == 1
+
+
+def test_pilot_leaving_offboard_wins_and_the_agent_never_reenters_it(flight):
+    from pymavlink import mavutil
+
+    f = flight()
+    _fly_until_moving(f)
+    # The pilot switches to POSCTL (main mode 3), as an RC switch or QGroundControl would.
+    f.probe.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                  mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3, 0, 0, 0, 0, 0)
+    f.out.wait_for("failsafe: STOP (offboard left for POSCTL: the pilot has it)", 5)
+    f.out.wait_for("not commanding any more", 5)
+    assert f.wait_exit(10) == 1
+    # and nobody switched it back to OFFBOARD (main mode 6) afterwards
+    deadline = time.monotonic() + 1.5
+    while time.monotonic() < deadline:
+        hb = f.probe.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+        if hb is not None and hb.get_srcSystem() == 1:
+            assert (hb.custom_mode >> 16) & 0xFF != 6
+    assert "landing" not in f.out.text()
+
+
+def test_autopilot_link_lost_stops_commanding_and_says_so(flight):
+    from sitl.faults import send_fault
+
+    f = flight()
+    _fly_until_moving(f)
+    t0 = time.monotonic()
+    send_fault(f.control_port, 0, "drop_link")
+    line = f.out.wait_for("failsafe: STOP (autopilot link lost)", 5)
+    reaction = time.monotonic() - t0
+    print(f"link lost: agent stopped commanding {reaction:.2f} s after the link dropped")
+    assert reaction < 1.5 + 1.0
+    f.out.wait_for("not commanding any more", 5)
+    assert f.wait_exit(10) == 1
+    assert line
