@@ -153,6 +153,7 @@ class Agent:
             on_escalate=lambda age: self.flight.watchdog_land(f"control loop silent {age:.1f} s"),
             escalate_after_s=self.cfg.failsafe.pose_stale_land_s,
         )
+        self._inject_crash = False
         self._wd_interval = SystemdNotifier.watchdog_interval_s()
         self._wd_last = 0.0
 
@@ -239,6 +240,11 @@ class Agent:
                 time.sleep(freeze_s)  # deliberately inside the loop: the watchdog must catch it
 
             loop.add_signal_handler(signal.SIGUSR1, freeze)
+
+            def crash() -> None:
+                self._inject_crash = True  # the next control tick raises: tests the exception path
+
+            loop.add_signal_handler(signal.SIGUSR2, crash)
 
     def _request_end(self, reason: str) -> None:
         if not self._end.is_set():
@@ -399,6 +405,8 @@ class Agent:
                 self._request_end("land command")
 
     def _tick(self, now: float) -> None:
+        if self._inject_crash:
+            raise RuntimeError("fault injection: exception in the control task")
         self._drain_commands()
         f = self.flight
         tel = f.telemetry

@@ -128,3 +128,13 @@ def test_autopilot_link_lost_stops_commanding_and_says_so(flight):
     f.out.wait_for("not commanding any more", 5)
     assert f.wait_exit(10) == 1
     assert line
+
+
+def test_exception_in_a_task_holds_lands_and_exits_non_zero(flight):
+    f = flight()
+    _fly_until_moving(f)
+    f.agent.send_signal(signal.SIGUSR2)   # fault injection: the control task raises
+    f.out.wait_for("task control failed", 5)
+    f.out.wait_for("landed and disarmed", 20)
+    assert f.wait_exit(10) == 1
+    assert f.current_speed() < 0.1
