@@ -87,7 +87,7 @@ class AgentController:
         return dict(self._table)
 
     def step(self, t: float, position, signal: float, neighbours: NeighbourObs,
-             obstacle_positions=None, obstacle_ids=None, boundary_on: bool = True,
+             obstacle_positions=None, obstacle_ids=None, boundary_on: bool | None = None,
              u_extra=None) -> AgentCommand:
         """One control tick.
 
@@ -95,7 +95,7 @@ class AgentController:
         signal: own measured J; neighbours: NeighbourObs; obstacle_positions (M, 2) [m, world]
         and obstacle_ids (M,) int: obstacles sensed now (the caller senses within kappa; entries
         beyond kappa are deleted by [12] here too). boundary_on: False exempts this agent from
-        boundary avoidance. u_extra: optional (2,) velocity [m/s] added before the clamp (a
+        boundary avoidance (default: params.safety.boundary_enabled). u_extra: optional (2,) velocity [m/s] added before the clamp (a
         reference path, 3.2.1.3). Raises ValueError on non-finite or
         malformed input (never commands a NaN).
         """
@@ -105,6 +105,8 @@ class AgentController:
         J = float(signal)
         if not math.isfinite(J):
             raise ValueError(f"signal must be finite, got {signal!r}")
+        if boundary_on is None:
+            boundary_on = self.params.safety.boundary_enabled
         n = self.n
         nb_pos = np.asarray(neighbours.positions, dtype=float).reshape(-1, 2)
         nb_sig = np.asarray(neighbours.signal, dtype=float).reshape(-1)

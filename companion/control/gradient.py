@@ -15,11 +15,19 @@ from companion.control.layout import sum_items
 
 def ls_moments(rows: np.ndarray, weight: np.ndarray, nbatch: int) -> np.ndarray:
     """Sums of least-squares rows. rows: (3, K, *b) = (r_j - r_i [m] x, y, J_j - J_i);
-    weight: (K, *b) 1 for a row that exists, 0 for padding. Returns S (2, 3, *b) with
-    R^T R = [[S00, S01], [S01, S11]] and R^T b = [S02, S12]."""
-    w = rows[:2] * weight  # (2, K, *b)
-    prod = w[:, None] * rows[None]  # (2, 3, K, *b)
-    return sum_items(prod, nbatch)
+    weight: (K, *b) (or broadcastable) 1 for a row that exists, 0 for padding. Returns S
+    (5, *b): a, b, c, p, q with R^T R = [[a, b], [b, c]] and R^T b = [p, q]."""
+    dx, dy, db = rows[0], rows[1], rows[2]
+    wx = dx * weight
+    wy = dy * weight
+    shape = np.broadcast_shapes(wx.shape, dx.shape)[1:]
+    out = np.empty((5,) + shape)
+    out[0] = sum_items(wx * dx, nbatch)
+    out[1] = sum_items(wx * dy, nbatch)
+    out[2] = sum_items(wy * dy, nbatch)
+    out[3] = sum_items(wx * db, nbatch)
+    out[4] = sum_items(wy * db, nbatch)
+    return out
 
 
 def solve_moments(S: np.ndarray, degeneracy_tol: float):
@@ -27,8 +35,7 @@ def solve_moments(S: np.ndarray, degeneracy_tol: float):
     smallest eigenvalue of R^T R exceeds ``degeneracy_tol`` [m^2] (fewer than d + 1 = 3
     independent points, or collinear ones, are degenerate; the test is on the eigenvalue, not on
     an exact zero determinant). Invalid elements give g = 0. Returns (g (2, *b), valid (*b))."""
-    a, b, p = S[0, 0], S[0, 1], S[0, 2]
-    c, q = S[1, 1], S[1, 2]
+    a, b, c, p, q = S[0], S[1], S[2], S[3], S[4]
     half_diff = 0.5 * (a - c)
     lam_min = 0.5 * (a + c) - np.sqrt(half_diff * half_diff + b * b)
     valid = lam_min > degeneracy_tol

@@ -94,17 +94,10 @@ class Law:
         own[2] = shared
         # least squares over neighbours' latest shared samples and own memory ([5]-[8], 2.2.1)
         mem = state.memory
-        rows = nb - own[:, None]
-        weight = nb_mask
+        S = ls_moments(nb - own[:, None], nb_mask, nbatch)
         if mem.size:
-            full = (rows.shape[1],) + J.shape
-            if rows.shape[1:] != full:
-                rows = np.broadcast_to(rows, (3,) + full)
-            if weight.shape != full:
-                weight = np.broadcast_to(weight, full)
-            rows = np.concatenate([rows, mem.data - own[:, None]], axis=1)
-            weight = np.concatenate([weight, mem.used], axis=0)
-        g, gvalid = solve_moments(ls_moments(rows, weight, nbatch), p.degeneracy_tol)
+            S = S + ls_moments(mem.data - own[:, None], mem.used, nbatch)
+        g, gvalid = solve_moments(S, p.degeneracy_tol)
         u_g = p.alpha * normalise_gradient(g, p.normalisation, p.norm_threshold)  # [13], ascent
         # formation over the actual neighbours, switched off while avoiding (2.3.2)
         beta = switched_gain(p.beta, av.avoiding, p.formation_switching)

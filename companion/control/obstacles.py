@@ -145,9 +145,10 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
     gvalid_prev (*b): the agent's latest gradient estimate (frame at detection, 2.3.4).
     barrier: ``make_barrier(...)``; scale_by_signal: apply [17] (algorithm 1).
     Algorithm 2's repulsion, per obstacle: S(|B|) (n + tangential_gain t), n the unit vector
-    from the nearest barrier point to the agent ([18] with the sign the right way), t the part
-    of the mode's passing side perpendicular to n (DESIGN trap (a): the mode decides the side),
-    S a smooth saturation at ``repulsion_limit`` [m/s] (Figure 48: not bang-bang).
+    from the nearest barrier point to the agent ([18] with the sign the right way), t = n turned
+    by +90 deg (mode 1) or -90 deg (mode 2), so that the mode decides the side (DESIGN trap (a))
+    and the agent slides round the box the mode's way; S a smooth saturation at
+    ``repulsion_limit`` [m/s] (Figure 48: not bang-bang).
     """
     nbatch = J.ndim
     is_sensed = sensed(rel, kappa)
@@ -179,9 +180,12 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
         nu = vu / vn
         nw = vw / vn
         mag = smooth_saturation(-B, repulsion_limit)
-        tg = tangential_gain * (2.0 * m2 - 1.0)  # mode 1 passes on -y', mode 2 on +y'
-        lu = mag * (nu - tg * nw * nu)  # |B| (n + tangential_gain (side - (side . n) n))
-        lw = mag * (nw + tg * (1.0 - nw * nw))
+        # tangential: n turned +90 deg for mode 1 (round the box counter-clockwise, by -y'),
+        # -90 deg for mode 2 (clockwise, by +y'): behind the box it points to the mode's side,
+        # beside it forward, and the terms of two obstacles flanking a gap add up along the gap.
+        tg = tangential_gain * (1.0 - 2.0 * m2)
+        lu = mag * (nu - tg * nw)
+        lw = mag * (nw + tg * nu)
         cs, sn = frame[0], frame[1]
         eta = np.empty((2,) + J.shape)
         eta[0] = sum_items(cs * lu - sn * lw, nbatch)

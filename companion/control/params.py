@@ -41,8 +41,10 @@ class SafetyParams:
     boundary_gain: a of [20] (v2). boundary_safety_radius: s of [20] [m].
     noncollision: apply non-collision between neighbours.
     danger_zone [m], safety_radius s [m], noncollision_gain a of [23] (Table 7).
+    taper: version 2 only: start the [20]/[23] magnitudes from 0 at the edge of the danger zone
+        (ours; the printed law jumps there, and an agent resting near the edge chatters).
     boundary_enabled: False for an agent exempt from boundary avoidance (the thesis' virtual
-        drones were not restricted); the scenario decides per agent.
+        drones were not restricted); ``AgentController.step(boundary_on=...)`` overrides it.
     """
 
     version: int = 0
@@ -54,6 +56,7 @@ class SafetyParams:
     danger_zone: float = 0.75
     safety_radius: float = 0.0
     noncollision_gain: float = 0.6
+    taper: bool = True
     boundary_enabled: bool = True
 
     def __post_init__(self) -> None:

@@ -49,24 +49,31 @@ def noncollision_scale_v1(dist, danger_zone: float, safety_radius: float):
 
 
 def boundary_term_v2(p, v, bound: float, minmax: int, danger_zone: float, safety_radius: float,
-                     gain: float):
+                     gain: float, taper: bool = False):
     """BOUNDARY AVOIDANCE VERSION 2 for one bound of one axis ([20]-[22]); minmax = +1 for a
     maximum, -1 for a minimum. r = p - bound (from the bound to the agent), v_n = |v| of that
     axis. Inside: delta = -minmax * r is the distance to the bound on the allowed side.
     - delta <= s (at or beyond the safety radius, or outside): -2 v_n minmax (full push inward);
     - s < delta < danger_zone: min(a v_n / (delta - s), 2 v_n) * sign(r)   ([20], [21], [22]);
     - else 0. Returns the term to ADD to that velocity component [m/s].
+    taper: multiply the [20] magnitude by (dz - delta)/(dz - s) so that it starts from 0 at the
+    edge of the danger zone (ours, not the thesis': the printed law jumps to a v_n/dz there, so
+    an agent whose rest point lies just inside the zone chatters on its edge).
     """
     r = p - bound
     vn = np.abs(v)
     delta = -minmax * r
     full = -2.0 * vn * minmax
-    gap = np.maximum(delta - safety_radius, 1e-300)
-    k = np.minimum(gain * vn / gap, 2.0 * vn) * (-minmax)  # sign(r) = -minmax on the allowed side
+    gap = np.maximum(delta - safety_radius, 1e-9)  # only used where delta > s
+    mag = gain * vn / gap
+    if taper:
+        mag = mag * np.maximum(danger_zone - delta, 0.0) / (danger_zone - safety_radius)
+    k = np.minimum(mag, 2.0 * vn) * (-minmax)  # sign(r) = -minmax on the allowed side
     return np.where(delta <= safety_radius, full, np.where(delta < danger_zone, k, 0.0))
 
 
-def noncollision_terms_v2(rel, v, danger_zone: float, safety_radius: float, gain: float):
+def noncollision_terms_v2(rel, v, danger_zone: float, safety_radius: float, gain: float,
+                          taper: bool = False):
     """NON-COLLISION VERSION 2 per neighbour, [23]: rel = r_i - r_j (2, K, *b), d = |r_ij|,
     v (2, *b) the agent's velocity.
     - d <= s (d = 0 included): -2 v (the pseudocode's maximum value);
@@ -74,13 +81,17 @@ def noncollision_terms_v2(rel, v, danger_zone: float, safety_radius: float, gain
     - else 0.
     The magnitude is [23] with the normalised direction k_v of the text; the pseudocode's line
     14 multiplies by the unnormalised r_ij, which we read as the same normalisation (its line 11
-    divides by |r_ij| for it). Returns per-neighbour terms (2, K, *b) [m/s].
+    divides by |r_ij| for it). taper: as for the boundary, start from 0 at the danger zone.
+    Returns per-neighbour terms (2, K, *b) [m/s].
     """
     d = np.hypot(rel[0], rel[1])
     speed = np.hypot(v[0], v[1])
-    gap = np.maximum(d - safety_radius, 1e-300)
-    ds = np.maximum(d, 1e-300)
-    k = np.minimum(gain * speed / (ds * gap), 2.0 * speed)
+    gap = np.maximum(d - safety_radius, 1e-9)  # only used where d > s; keeps the ratio finite
+    ds = np.maximum(d, 1e-9)
+    mag = gain * speed / (ds * gap)
+    if taper:
+        mag = mag * np.maximum(danger_zone - d, 0.0) / (danger_zone - safety_radius)
+    k = np.minimum(mag, 2.0 * speed)
     inside = d <= safety_radius
     near = d < danger_zone
     v_k = v[:, None]
@@ -119,13 +130,13 @@ def apply_safety(params, pos, v, nb_rel, nb_mask, nbatch: int, boundary_on=True)
     add = np.zeros(v.shape)
     if params.noncollision and nb_rel.shape[1]:
         t = noncollision_terms_v2(nb_rel, v, params.danger_zone, params.safety_radius,
-                                  params.noncollision_gain)
+                                  params.noncollision_gain, params.taper)
         add = sum_items(t * nb_mask, nbatch)
     if has_b:
         a, s = params.boundary_gain, params.boundary_safety_radius
         bt = np.stack([
-            boundary_term_v2(pos[i], v[i], b[i][0], -1, params.boundary_margin[i], s, a)
-            + boundary_term_v2(pos[i], v[i], b[i][1], +1, params.boundary_margin[i], s, a)
+            boundary_term_v2(pos[i], v[i], b[i][0], -1, params.boundary_margin[i], s, a, params.taper)
+            + boundary_term_v2(pos[i], v[i], b[i][1], +1, params.boundary_margin[i], s, a, params.taper)
             for i in (0, 1)])
         if on is not None:
             bt = bt * on

@@ -19,7 +19,7 @@ from typing import Callable
 
 import numpy as np
 
-from companion.control import (AgentController, ControlParams, NeighbourObs, SafetyParams,
+from companion.control import (AgentController, ControlParams, NeighbourObs,
                                algebraic_connectivity, all_to_all, convergence_radius,
                                range_graph)
 from companion.control.formation import rotated_offsets
@@ -131,39 +131,11 @@ def _get(obj, path, default=None):
     return default if obj is None else obj
 
 
-def complete_params(scenario, params: ControlParams) -> ControlParams:
-    """Fill the fields a scenario carries beyond the stable keys (safety details, switching,
-    [17], rotating formation) into ``params`` so nothing silently falls back to a default."""
-    s = scenario.safety
-    b = scenario.boundary
-    safety = SafetyParams(
-        version=s.version,
-        boundary=None if b is None else (tuple(b.x), tuple(b.y)),
-        boundary_margin=tuple(s.boundary.radius_of_effect),
-        boundary_gain=s.boundary.gain,
-        boundary_safety_radius=s.boundary.safety_radius,
-        noncollision=True,
-        danger_zone=s.noncollision.danger_zone,
-        safety_radius=s.noncollision.safety_radius,
-        noncollision_gain=s.noncollision.gain,
-    )
-    a = scenario.agents
-    rotating = a.formation == "rotating_circle"
-    return dataclasses.replace(
-        params, safety=safety,
-        formation_switching="hard" if scenario.gains.formation_switching else "off",
-        signal_scaling=scenario.avoidance.signal_scaling,
-        omega=a.omega if rotating else 0.0,
-        goal=a.center if rotating else None,
-        goal_gain=a.center_gain,
-    )
-
-
 def setup_from_scenario(scenario, *, trials: int | None = None, seed: int | None = None,
                         algorithm: int | None = None) -> SimSetup:
     """Draw the Monte Carlo trials of a scenario (perturbations of 2.5 / 3.6)."""
     alg = scenario.algorithm if algorithm is None else int(algorithm)
-    params = complete_params(scenario, scenario.control_params(algorithm=alg))
+    params = scenario.control_params(algorithm=alg)
     T = int(trials if trials is not None else scenario.sim.trials)
     if T < 1:
         raise ValueError(f"trials must be >= 1, got {T}")
@@ -269,11 +241,11 @@ def run(setup: SimSetup, *, scenario=None, progress=None, engine: str = "batched
         rec_idx.append(steps)
     rec = np.empty((len(rec_idx), 2, N, T))
     r_i = 0
-    min_obs = np.full(T, np.inf)
+    min_obs2 = np.full(T, np.inf)
     collided = np.zeros(T, bool)
     keepout = np.zeros(T, bool)
-    min_sep = np.full(T, np.inf)
-    eye_inf = np.where(np.eye(N, dtype=bool), np.inf, 0.0)[:, :, None]
+    pair_i, pair_j = np.triu_indices(N, 1)
+    min_sep2 = np.full(T, np.inf)
     report_every = max(1, steps // 100)
     for k in range(steps + 1):
         t = k * dt
@@ -281,14 +253,12 @@ def run(setup: SimSetup, *, scenario=None, progress=None, engine: str = "batched
         if M:
             rel = pos[:, None] - obs  # (2, M, N, T)
             d2 = rel[0] * rel[0] + rel[1] * rel[1]
-            dmin = np.sqrt(d2.min(axis=(0, 1)))
-            np.minimum(min_obs, dmin, out=min_obs)
-            collided |= (d2 < radii * radii).any(axis=(0, 1))
+            np.minimum(min_obs2, d2.reshape(-1, T).min(axis=0), out=min_obs2)
+            collided |= (d2 < radii * radii).reshape(-1, T).any(axis=0)
         if N > 1:
-            dx = pos[0][:, None] - pos[0][None]
-            dy = pos[1][:, None] - pos[1][None]
-            sep2 = dx * dx + dy * dy + eye_inf
-            np.minimum(min_sep, np.sqrt(sep2.min(axis=(0, 1))), out=min_sep)
+            dx = pos[0][pair_i] - pos[0][pair_j]
+            dy = pos[1][pair_i] - pos[1][pair_j]
+            np.minimum(min_sep2, (dx * dx + dy * dy).min(axis=0), out=min_sep2)
         if r_i < len(rec_idx) and rec_idx[r_i] == k:
             rec[r_i] = pos
             r_i += 1
@@ -330,8 +300,8 @@ def run(setup: SimSetup, *, scenario=None, progress=None, engine: str = "batched
         metrics.append(evaluate_trajectory(
             scenario, times, positions[i], target=setup.targets[i], obstacles=setup.obstacles[i],
             obstacle_radii=setup.obstacle_radii, eps_m=eps, in_box=bool(keepout[i]),
-            min_obstacle_distance=float(min_obs[i]) if M else None,
-            min_agent_separation=float(min_sep[i]) if N > 1 else None,
+            min_obstacle_distance=float(np.sqrt(min_obs2[i])) if M else None,
+            min_agent_separation=float(np.sqrt(min_sep2[i])) if N > 1 else None,
             agents=agents_judged))
         if M and collided[i] and not metrics[-1].collision:
             metrics[-1] = dataclasses.replace(metrics[-1], collision=True)
@@ -355,7 +325,7 @@ def _step_per_agent(ctrls, t, pos, J, views, mask, rel, mode, frame, setup, u_re
     mask = np.broadcast_to(mask, (N, N, T))
     v = np.zeros((2, N, T))
     shared = np.zeros((N, T))
-    in_box = np.zeros((1, N, T), bool)
+    in_box = np.zeros((N, T), bool)
     seen = sensed(rel, p.kappa) if M else np.zeros((0, N, T), bool)
     for b in range(T):
         obs_b = setup.obstacles[b]
@@ -368,7 +338,7 @@ def _step_per_agent(ctrls, t, pos, J, views, mask, rel, mode, frame, setup, u_re
                                    None if u_ref is None else u_ref[:, i, b])
             v[:, i, b] = cmd.velocity
             shared[i, b] = cmd.shared_signal
-            in_box[0, i, b] = cmd.in_keepout
+            in_box[i, b] = cmd.in_keepout
             if M:
                 mode[:, i, b] = 0
                 for oid, (q, c, s) in ctrls[b][i].mode_table.items():

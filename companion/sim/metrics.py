@@ -81,7 +81,7 @@ def evaluate_trajectory(scenario, times, positions, *, target=None, obstacles=No
     scenario's (perturbed trials). eps_m: [14], the default tolerance. in_box: optional
     per-sample keep-out flags computed in the agents' own box frames (T,) or scalar.
     min_obstacle_distance / min_agent_separation: optional minima computed at a finer time step
-    than the samples (the simulator's every-step values); the smaller one wins.
+    than the samples (the simulator's every-step values), used instead of the samples'.
     agents: indices to judge for left_room (e.g. those applying boundary avoidance).
     """
     t = np.asarray(times, dtype=float)
@@ -128,24 +128,25 @@ def evaluate_trajectory(scenario, times, positions, *, target=None, obstacles=No
     collision = keepout = False
     min_obs = None
     if len(obstacles):
-        d = np.linalg.norm(p[:, :, None, :] - obstacles[None, None], axis=-1)  # (T, N, M)
-        min_obs = float(d.min())
-        if min_obstacle_distance is not None:
-            min_obs = min(min_obs, float(min_obstacle_distance))
-        dmin_each = d.min(axis=(0, 1))
-        collision = bool(np.any(dmin_each < radii + agent_r)) or (
-            min_obstacle_distance is not None and float(min_obstacle_distance) < float(np.min(radii)) + agent_r)
-        keepout = bool(np.any(d < h))
+        if min_obstacle_distance is None or in_box is None:
+            d = np.linalg.norm(p[:, :, None, :] - obstacles[None, None], axis=-1)  # (T, N, M)
+            min_obs = float(d.min())
+            collision = bool(np.any(d.min(axis=(0, 1)) < radii + agent_r))
+            keepout = bool(np.any(d < h))
+        if min_obstacle_distance is not None:  # finer than the samples: trusted as is
+            m = float(min_obstacle_distance)
+            min_obs = m if min_obs is None else min(min_obs, m)
+            collision = collision or m < float(np.min(radii)) + agent_r
     if in_box is not None:
         keepout = keepout or bool(np.any(in_box))
     n = p.shape[1]
     min_sep = None
     if n >= 2:
-        iu = np.triu_indices(n, 1)
-        dd = np.linalg.norm(p[:, iu[0]] - p[:, iu[1]], axis=-1)
-        min_sep = float(dd.min())
         if min_agent_separation is not None:
-            min_sep = min(min_sep, float(min_agent_separation))
+            min_sep = float(min_agent_separation)
+        else:
+            iu = np.triu_indices(n, 1)
+            min_sep = float(np.linalg.norm(p[:, iu[0]] - p[:, iu[1]], axis=-1).min())
     agent_collision = bool(min_sep is not None and min_sep < 2 * agent_r)
     boundary = _get(scenario, "boundary")
     left = overshoot = None
