@@ -191,7 +191,7 @@ def run(ctx) -> BenchmarkResult:
         missed = [o for o in result.outcomes() if o.met is False and "ratio" not in o.measurement
                   and "difference" not in o.measurement]
         if missed:
-            small = make_setup(sc, 200, 99)
-            result.profile.append("== cProfile of the batched engine, 200 trials of test 1 ==")
+            small = make_setup(sc, p.trials, 99)
+            result.profile.append(f"== cProfile of the batched engine, {p.trials} trials of test 1 ==")
             result.profile.extend(profile_top(lambda: run_engine(sc, small), top=15))
     return result
