@@ -118,3 +118,58 @@ def test_skipped_benchmark_still_lists_its_targets():
     out = r.to_json()
     assert out["targets"][0]["met"] is None
     assert "piece not landed" in out["targets"][0]["verdict"]
+
+
+# ---- the SITL flight benchmark's analysis, on made-up records (the flight itself is too slow
+# ---- for a smoke test: `scripts/bench --quick` flies two agents)
+
+def _flight_with_ticks():
+    from companion.bench.flight import Flight
+
+    fl = Flight(agents=2, window_s=1.0)
+    period = 0.05
+    for aid in (1, 2):
+        rows = []
+        for k in range(100):
+            late = aid == 2 and k == 50
+            rows.append({"t": 1.0 + k * period, "agent": aid, "action": "FLY",
+                         "pose_age_s": 0.010, "compute_s": 0.001, "neighbour_age_s": 0.020,
+                         "loop_dt_s": 0.09 if late else period, "overruns": 1 if (aid == 2 and k >= 50) else 0})
+        rows.append({"t": 0.2, "agent": aid, "action": "FLY", "pose_age_s": 9.0, "compute_s": 9.0,
+                     "neighbour_age_s": 9.0, "loop_dt_s": 9.0, "overruns": 0})  # before skip_s: ignored
+        fl.ticks[aid] = rows
+    return fl
+
+
+def test_flight_latency_and_missed_deadlines_from_records():
+    from companion.bench.flight import missed_fraction, tick_arrays
+
+    fl = _flight_with_ticks()
+    a = tick_arrays(fl, skip_s=1.0)
+    assert a["pose_age_s"].size == 200
+    assert float((a["pose_age_s"] + a["compute_s"]).max()) == pytest.approx(0.011)
+    late, overruns, ticks = missed_fraction(fl, skip_s=1.0)
+    assert ticks == 200 and late == pytest.approx(1 / 200) and overruns == pytest.approx(1 / 200)
+
+
+def test_startup_excludes_the_wait_for_start():
+    from companion.bench.flight import startup_times
+
+    fl = _flight_with_ticks()
+    fl.start_cmd_wall = 110.0
+    for aid in (1, 2):
+        fl.started_wall[f"agent-{aid}"] = 100.0
+        fl.events[aid] = [(102.0, "ready: waiting for `companion mission start`"),
+                          (115.0, "offboard: flying the control law")]
+    # 2 s to ready, 8 s waiting for the others, 5 s to offboard: 7 s of its own
+    assert startup_times(fl) == [pytest.approx(7.0), pytest.approx(7.0)]
+
+
+def test_pyspy_collapsed_stacks_summarised_by_own_and_inclusive_time():
+    from companion.bench.flight import summarise_collapsed
+
+    text = "main;loop;step 30\nmain;loop;send 10\nmain;idle 60\n"
+    lines = summarise_collapsed(text, top=3)
+    assert lines[0].startswith("-- py-spy: 100 samples")
+    assert "60.0 %  idle" in lines[1]
+    assert any("40.0 %  loop" in ln for ln in lines)
