@@ -193,8 +193,10 @@ def simulate(scenario, *, trials: int | None = None, seed: int | None = None,
     return run(setup, scenario=scenario, progress=progress, engine=engine)
 
 
-def run(setup: SimSetup, *, scenario=None, progress=None, engine: str = "batched") -> SimResult:
-    """Run a prepared setup (see ``simulate``)."""
+def run(setup: SimSetup, *, scenario=None, progress=None, engine: str = "batched",
+        observer: Callable | None = None) -> SimResult:
+    """Run a prepared setup (see ``simulate``). observer(k, t, pos (2, N, T), out) is called
+    after every control step of the batched engine (out: ``StepResult``), for diagnostics."""
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
     t0 = time.perf_counter()
@@ -275,6 +277,8 @@ def run(setup: SimSetup, *, scenario=None, progress=None, engine: str = "batched
                            frame, on, u_ref)
             v, shared, in_box = out.v, out.shared, out.in_box.any(axis=0) if M else np.zeros(b, bool)
             mode, frame = out.mode, out.frame
+            if observer is not None:
+                observer(k, t, pos, out)
         else:
             v, shared, in_box = _step_per_agent(ctrls, t, pos, J, views, mask, rel, mode, frame,
                                                 setup, u_ref, p)
