@@ -317,17 +317,18 @@ def gradient_field(scenario, algorithm: int, agent: int, X, Y, *, offsets=None):
     """Agent ``agent``'s gradient estimate over a grid of its positions (Figures 12-13).
 
     The formation is held rigid (offsets F, default the scenario's) while the agent sweeps the
-    grid X, Y (ny, nx) [m, world]. At each point every agent runs the control core's
-    ``AgentController`` once on what it senses (so algorithm 1 agents near an obstacle share
-    their augmented J_q), then the chosen agent estimates the gradient from what the others
-    shared, from the current formation only (no memory), as in the thesis' figures.
-    Returns (GX, GY, ghosts): the estimate (ny, nx) and the ghost obstacles, the points where
-    the agent's field points outward most strongly (local maxima of the divergence of the
-    unit field), which for algorithm 1 sit away from the true obstacles.
+    grid X, Y (ny, nx) [m, world]. At each grid point every agent runs one tick of the control
+    core's batched law (``companion.control.Law``, the grid points as the batch axis) on what it
+    senses, so that algorithm-1 agents near an obstacle share their augmented J_q; then the
+    chosen agent estimates the gradient from what the others shared, from the current formation
+    only (no memory), as in the thesis' figures.
+    Returns (GX, GY, ghosts): the raw estimate (ny, nx) and the ghost obstacles, the points where
+    the agent's field points outward most strongly (local maxima of the divergence of the unit
+    field), which for algorithm 1 with a large formation sit away from the true obstacles.
     """
     import dataclasses
 
-    from companion.control import AgentController, NeighbourObs
+    from companion.control import Law, LawState
     from companion.sim.world import Signal
 
     X = np.asarray(X, dtype=float)
@@ -335,37 +336,33 @@ def gradient_field(scenario, algorithm: int, agent: int, X, Y, *, offsets=None):
     params = dataclasses.replace(scenario.control_params(algorithm, agent=agent), memory=0)
     F = np.asarray(scenario.formation_offsets() if offsets is None else offsets, dtype=float)
     n = F.shape[0]
-    signal = Signal.from_spec(scenario.signal)
-    obstacles = scenario.obstacle_positions()
-    kappa = scenario.avoidance.kappa
-    GX = np.zeros(X.shape)
-    GY = np.zeros(X.shape)
-    slots = np.arange(n)
-    for idx in np.ndindex(X.shape):
-        p_i = np.array([X[idx], Y[idx]])
-        pos = p_i + F - F[agent]
-        J = np.asarray(signal.value(pos), dtype=float).reshape(n)
-        ctrls = [AgentController(params, F, j) for j in range(n)]
+    g_count = X.size
+    b = (n, g_count)
+    grid = np.stack([X.ravel(), Y.ravel()])  # (2, G) positions of `agent`
+    pos = grid[:, None, :] + (F - F[agent]).T[:, :, None]  # (2, N, G)
+    J = np.asarray(Signal.from_spec(scenario.signal).value(np.moveaxis(pos, 0, -1)),
+                   dtype=float).reshape(b)
+    Fb = np.broadcast_to(F.T[:, :, None], (2, n, g_count))
+    nb_F = F.T[:, :, None, None]  # (2, K, 1, 1): slot k's offset
+    mask = np.broadcast_to((1.0 - np.eye(n))[:, :, None], (n, n, g_count))  # (K, N, G)
+    obs = scenario.obstacle_positions()
+    m = obs.shape[0]
+    rel = pos[:, None] - obs.T[:, :, None, None]  # (2, M, N, G)
+    law = Law(params)
 
-        def sensed(j):
-            if not len(obstacles):
-                return obstacles, np.zeros(0, dtype=int)
-            near = np.flatnonzero(np.linalg.norm(obstacles - pos[j], axis=1) <= kappa)
-            return obstacles[near], near
+    def views(value):
+        nb = np.empty((3, n, n, g_count))
+        nb[:2] = pos[:, :, None, :]  # slot k's position, for every receiving agent
+        nb[2] = value[:, None, :]
+        return nb
 
-        shared = np.empty(n)
-        for j in range(n):  # pass 1: what every agent would share
-            others = slots != j
-            obs, ids = sensed(j)
-            cmd = ctrls[j].step(0.0, pos[j], J[j],
-                                NeighbourObs(pos[others], J[others], slots[others]), obs, ids)
-            shared[j] = cmd.shared_signal
-        others = slots != agent
-        obs, ids = sensed(agent)
-        cmd = ctrls[agent].step(0.0, pos[agent], J[agent],
-                                NeighbourObs(pos[others], shared[others], slots[others]), obs, ids)
-        g = cmd.gradient if cmd.gradient_valid else np.zeros(2)
-        GX[idx], GY[idx] = g
+    first = law.step(LawState.initial(params, b), pos, J, Fb, views(J), mask, nb_F, rel,
+                     np.zeros((m, *b), dtype=int), np.zeros((2, m, *b)))
+    second = law.step(LawState.initial(params, b), pos, J, Fb, views(first.shared), mask, nb_F,
+                      rel, first.mode, first.frame)
+    g = np.where(second.gvalid[agent], second.g[:, agent], 0.0)  # (2, G)
+    GX = g[0].reshape(X.shape)
+    GY = g[1].reshape(X.shape)
     return GX, GY, _ghosts(scenario, X, Y, GX, GY)
 
 
@@ -384,7 +381,7 @@ def _ghosts(scenario, X, Y, GX, GY) -> list[tuple[float, float]]:
     for r in range(1, X.shape[0] - 1):
         for c in range(1, X.shape[1] - 1):
             v = div[r, c]
-            if v <= 1.5 / max(abs(dx), abs(dy)):
+            if v <= 1.0 / max(abs(dx), abs(dy)):
                 continue  # a source must turn the field around within about a cell
             if v < div[r - 1:r + 2, c - 1:c + 2].max():
                 continue

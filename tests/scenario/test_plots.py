@@ -66,3 +66,43 @@ def test_bad_shapes_are_refused():
     sc = load_scenario("configs/scenarios/paper-test1.yaml")
     with pytest.raises(ValueError, match=r"\(T, N, 2\)"):
         plots.plot_trajectories(sc, [np.zeros((10, 6, 3))])
+
+
+def test_ghost_obstacles_move_toward_the_true_ones_as_the_formation_shrinks():
+    """Figures 12-13: with A0 2.0 algorithm 1's agents perceive the obstacles far from where
+    they are; with A0 0.5 the perceived (ghost) obstacles converge toward the true ones.
+    Algorithm 2 estimates from raw J: its field has no source near an obstacle at all."""
+    import dataclasses
+    import math
+
+    sc = load_scenario("configs/scenarios/alg1-limitation.yaml")
+    X, Y = np.meshgrid(np.arange(1.5, 6.5, 0.2), np.arange(-2.0, 1.6, 0.2))
+
+    def ghost_distances(a0, algorithm):
+        s = dataclasses.replace(sc, agents=dataclasses.replace(sc.agents, radius=a0))
+        out = []
+        for agent in range(4):
+            _, _, ghosts = plots.gradient_field(s, algorithm, agent, X, Y)
+            out += [min(math.dist(g, o.at) for o in sc.obstacles) for g in ghosts]
+        return out
+
+    large, small = ghost_distances(2.0, 1), ghost_distances(0.5, 1)
+    assert large and small
+    assert np.median(large) > 1.5 * np.median(small)
+    assert ghost_distances(2.0, 2) == []
+
+
+def test_gradient_field_without_obstacles_points_at_each_agents_equilibrium():
+    """No obstacle: for a quadratic J and a rigid formation, least squares sees the same
+    neighbour geometry everywhere, so agent i's estimate is the true gradient -2 (r - r*) shifted
+    by a constant: a field that converges on one point offset from the target (Figure 12's
+    per-agent equilibria)."""
+    sc = load_scenario("configs/scenarios/lab-0.yaml")
+    X, Y = np.meshgrid(np.linspace(1.0, 5.0, 5), np.linspace(-3.0, -1.0, 3))
+    GX, GY, ghosts = plots.gradient_field(sc, 2, 0, X, Y)
+    tx, ty = sc.target
+    ex, ey = GX + 2 * (X - tx), GY + 2 * (Y - ty)
+    np.testing.assert_allclose(ex, ex.flat[0], atol=1e-6)
+    np.testing.assert_allclose(ey, ey.flat[0], atol=1e-6)
+    assert np.hypot(ex.flat[0], ey.flat[0]) < 2 * 1.5 * sc.agents.radius  # within the formation
+    assert ghosts == []

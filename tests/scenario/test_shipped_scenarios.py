@@ -17,7 +17,7 @@ FILES = scenario_files()
 EXPECTED = {  # DESIGN.md section 3 and issue 2 item 5
     "paper-test1", "paper-test2", "paper-test3", "paper-test4", "paper-test5", "paper-test6",
     "alg1-limitation", "lab-0", "lab-1", "lab-2", "lab-3", "lab-formation-flight",
-    "boundary-ellipse", "boundary-ellipse-delay700",
+    "boundary-ellipse", "boundary-ellipse-delay700", "three-agents",
 }
 
 
