@@ -261,8 +261,11 @@ class Agent:
         self.say(f"agent {cfg.agent_id} ({cfg.name}) slot {cfg.slot}, swarm {cfg.swarm_name}, "
                  f"autopilot {cfg.autopilot_url} sysid {cfg.system_id}, pose {cfg.pose_source}, "
                  f"scenario {self.scenario.name}")
-        await f.connect(cfg.start.connect_timeout_s)
-        pos = await f.wait_for_position(cfg.start.connect_timeout_s)
+        if not await self._unless_ended(f.connect(cfg.start.connect_timeout_s)):
+            return 0
+        pos = await self._unless_ended(f.wait_for_position(cfg.start.connect_timeout_s))
+        if pos is None:
+            return 0
         self.say(f"autopilot connected, position ({pos[0]:.2f}, {pos[1]:.2f}, {pos[2]:.2f}) m")
         if self._end.is_set():
             return 0
@@ -330,6 +333,23 @@ class Agent:
             self.say(f"not commanding any more ({reason}); the vehicle is the pilot's", logging.WARNING)
             return 1
         return await self._finish(code, reason)
+
+    async def _unless_ended(self, coro):
+        """Run ``coro`` unless SIGTERM / land arrives first (then cancel it and return None).
+        Only for steps before arming: nothing in the air is abandoned this way."""
+        task = asyncio.ensure_future(coro)
+        ender = asyncio.ensure_future(self._end.wait())
+        try:
+            done, _ = await asyncio.wait({task, ender}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            ender.cancel()
+        if task in done:
+            result = task.result()
+            return True if result is None else result
+        task.cancel()
+        with contextlib.suppress(BaseException):
+            await task
+        return None
 
     async def _finish(self, code: int, reason: str = "") -> int:
         """Leave the air: land (or PX4 Hold on SIGTERM with on_sigterm: hold), disarm."""

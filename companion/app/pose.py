@@ -18,6 +18,7 @@ from companion.app.ports import PoseSample
 log = logging.getLogger("companion.pose")
 
 MOCAP_OBSTACLE_ID_BASE = 1000  # obstacle ids of mocap bodies: 1000 + index in the config list
+VISION_PERIOD_S = 0.02         # forward at most 50 Hz to EKF2 (Motive streams 120-240 Hz)
 
 
 class AutopilotPose:
@@ -68,6 +69,7 @@ class MocapPose:
         self._threads = []
         self.frames = 0
         self.vision_errors = 0
+        self._last_vision_t = 0.0
 
     def open(self) -> None:
         import socket
@@ -145,7 +147,9 @@ class MocapPose:
                 if own is not None and rb.id == own:
                     q = self._axes.quat_to_world(rb.orientation)
                     self._latest = PoseSample(np.asarray(p, dtype=float), now, q.as_wxyz())
-                    if self._m.forward_to_autopilot and getattr(self._flight, "_mocap", None) is not None:
+                    if (self._m.forward_to_autopilot and getattr(self._flight, "_mocap", None) is not None
+                            and now - self._last_vision_t >= VISION_PERIOD_S):
+                        self._last_vision_t = now
                         try:
                             self._flight.send_vision(p, q, int(time.time() * 1e6))
                         except Exception:

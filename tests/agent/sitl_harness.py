@@ -70,7 +70,9 @@ class Output:
 
 
 class SoloFlight:
-    def __init__(self, tmp: Path, *, on_sigterm: str = "land", extra_env: dict[str, str] | None = None) -> None:
+    def __init__(self, tmp: Path, *, on_sigterm: str = "land", extra_env: dict[str, str] | None = None,
+                 pose: str = "autopilot", members: tuple[int, ...] = (1,), scenario: str = SOLO_SCENARIO,
+                 failsafe: str = "") -> None:
         from companion.swarm.ports import PortAllocator
 
         self.tmp = tmp
@@ -78,25 +80,38 @@ class SoloFlight:
         self.mavlink_port = alloc.one()
         self.zenoh_port = alloc.one()
         self.control_port = alloc.one()
+        natnet_cmd, natnet_data = alloc.many(2)
         alloc.release()
         self.procs: list[subprocess.Popen] = []
-        self.sitl = self._spawn([sys.executable, "-m", "sitl.cli", "--vehicles", "1", "--base-port", str(self.mavlink_port),
-                                 "--control-port", str(self.control_port)])
+        argv = [sys.executable, "-m", "sitl.cli", "--vehicles", "1", "--base-port", str(self.mavlink_port),
+                "--control-port", str(self.control_port)]
+        if pose == "mocap":
+            argv += ["--natnet", "--natnet-unicast", "--natnet-command-port", str(natnet_cmd),
+                     "--natnet-data-port", str(natnet_data)]
+        self.sitl = self._spawn(argv)
         self.sitl_out = Output(self.sitl.stdout)
         ready = json.loads(self.sitl_out.wait_for('"event": "ready"', 20))
         self.vehicle_port = ready["vehicles"][0]["local_port"]
-        (tmp / "solo.yaml").write_text(SOLO_SCENARIO)
+        (tmp / "solo.yaml").write_text(scenario)
+        if pose == "mocap":
+            body = ready["vehicles"][0]["rigid_body_name"]
+            pose_yaml = (f"{{source: mocap, mocap: {{server_address: 127.0.0.1, local_address: 127.0.0.1, "
+                         f"multicast_group: null, command_port: {natnet_cmd}, data_port: {natnet_data}, "
+                         f"rigid_body_name: {body}, up_axis: y}}}}")
+        else:
+            pose_yaml = "{source: autopilot}"
+        self.swarm = f"solo{self.zenoh_port}"
         self.records = tmp / "records"
         self.config = tmp / "drone.yaml"
         self.config.write_text(f"""
 agent: {{id: 1, name: solo, slot: 0}}
-swarm: {{name: solo{self.zenoh_port}, members: [1]}}
+swarm: {{name: {self.swarm}, members: [{", ".join(map(str, members))}]}}
 scenario: solo.yaml
 autopilot: {{url: "udpin://127.0.0.1:{self.mavlink_port}", system_id: 1}}
-pose: {{source: autopilot}}
+pose: {pose_yaml}
 mesh: {{listen: ["tcp/127.0.0.1:{self.zenoh_port}"], lease_s: 2.0}}
 flight: {{altitude_m: 1.0}}
-failsafe: {{on_sigterm: {on_sigterm}, pose_stale_land_s: 3.0}}
+failsafe: {{on_sigterm: {on_sigterm}, pose_stale_land_s: 3.0{failsafe}}}
 start: {{wait_for_command: true, barrier_timeout_s: 20, connect_timeout_s: 20, takeoff_timeout_s: 20}}
 records: {{directory: records}}
 """)
@@ -117,7 +132,7 @@ records: {{directory: records}}
         from companion.mesh import Mesh, MeshConfig
 
         if self.operator is None:
-            self.operator = Mesh(MeshConfig(swarm=f"solo{self.zenoh_port}", observer=True,
+            self.operator = Mesh(MeshConfig(swarm=self.swarm, observer=True,
                                             connect=(f"tcp/127.0.0.1:{self.zenoh_port}",))).open()
             deadline = time.monotonic() + 15
             while 1 not in self.operator.alive():

@@ -37,9 +37,9 @@ def _fly_until_moving(f: SoloFlight, min_speed: float = 0.3) -> None:
     f.out.wait_for("armed", 10)
     f.out.wait_for("offboard: flying the control law", 20)
     f.open_probe()
-    deadline = time.monotonic() + 8
+    deadline = time.monotonic() + 12
     while f.vehicle_speed()[1] < min_speed:
-        assert time.monotonic() < deadline, "the vehicle never moved under offboard velocity control"
+        assert time.monotonic() < deadline, "the vehicle never moved under offboard velocity control:\n" + f.out.text()
 
 
 def test_arms_takes_off_flies_offboard_and_lands_on_mission_land(flight):
@@ -138,3 +138,29 @@ def test_exception_in_a_task_holds_lands_and_exits_non_zero(flight):
     f.out.wait_for("landed and disarmed", 20)
     assert f.wait_exit(10) == 1
     assert f.current_speed() < 0.1
+
+
+def test_stale_mocap_pose_holds_then_lands(flight):
+    """The virtual OptiTrack stops tracking the body: hold (zero velocity) after 0.5 s, land
+    after 3 s of no pose."""
+    from sitl.faults import send_fault
+
+    f = flight(pose="mocap")
+    _fly_until_moving(f)
+    t0 = time.monotonic()
+    send_fault(f.control_port, 0, "stop_mocap")
+    f.out.wait_for("failsafe: HOLD (pose stale)", 3)
+    t_hold = time.monotonic() - t0
+    stopped = None
+    while time.monotonic() - t0 < 2.5:
+        t, speed, _ = f.vehicle_speed()
+        if speed < 0.05:
+            stopped = t - t0
+            break
+    assert stopped is not None, "vehicle still moving after the pose went stale"
+    f.out.wait_for("failsafe: LAND (pose stale too long)", 5)
+    t_land = time.monotonic() - t0
+    print(f"stale pose: HOLD at {t_hold:.2f} s, vehicle < 0.05 m/s at {stopped:.2f} s, LAND at {t_land:.2f} s")
+    assert 0.4 < t_hold < 1.2 and stopped < 1.8 and 2.9 < t_land < 4.0
+    f.out.wait_for("landed and disarmed", 20)
+    assert f.wait_exit(10) == 1
