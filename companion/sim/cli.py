@@ -167,7 +167,7 @@ def format_summary(scenario, s: dict) -> str:
     if "max_residual_speed_mps" in s or "residual_speed_mps" in s:
         v = s.get("max_residual_speed_mps", s.get("residual_speed_mps"))
         lines.append(f"  residual speed (max)  {_fmt(v, 'm/s', 3)}")
-    if s.get("left_room") is not None:
+    if scenario.boundary is not None and s.get("left_room") is not None:
         lines.append(f"  left the room         {s.get('left_room')}/{n}")
     lines.append(f"  ({s.get('wall_time_s', 0):.1f} s wall time)")
     return "\n".join(lines)

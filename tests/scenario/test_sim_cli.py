@@ -69,3 +69,21 @@ def test_human_summary_and_algorithm_override():
              "--duration", "3")
     assert r.returncode == 0, r.stderr
     assert "lab-1" in r.stdout and "algorithm 1" in r.stdout and "located" in r.stdout
+
+
+def test_progress_bar_draws_on_stderr(capsys):
+    from companion.sim.cli import _ProgressBar
+
+    bar = _ProgressBar("demo", width=10)
+    bar(0, 100)
+    bar(100, 100)
+    bar.close()
+    err = capsys.readouterr().err
+    assert "demo [##########] 100.0%" in err and err.endswith("\n")
+
+
+def test_plot_paths():
+    from companion.sim.cli import plot_paths
+
+    assert plot_paths("out/a.png") == ("out/a.png", "out/a-centroid.png", "out/a-gradient.png")
+    assert plot_paths("b") == ("b.png", "b-centroid.png", "b-gradient.png")
