@@ -846,13 +846,19 @@ class _Parser:
         ):
             raise self.fail("agents.omega" if sc.agents.omega else "agents.center",
                             "only used with formation: rotating_circle")
-        # Explicit starts must not put an agent inside an obstacle.
-        starts = list(sc.agents.positions or ())
+        # No agent may start inside an obstacle (whichever way the starts are given).
+        key = ("agents.positions" if sc.agents.positions is not None else
+               "agents.start_groups" if sc.agents.start_groups is not None else "agents.start")
+        try:
+            starts = sc.start_positions()
+        except ValueError as exc:  # the control core refused the formation
+            raise self.fail("agents.formation", str(exc)) from None
         for i, p in enumerate(starts):
             for k, o in enumerate(sc.obstacles):
                 if math.dist(p, o.at) < o.radius + sc.agents.agent_radius:
-                    raise self.fail(f"agents.positions[{i}]",
-                                    f"starts inside obstacles[{k}] at {list(o.at)}")
+                    where = f"{key}[{i}]" if key == "agents.positions" else key
+                    raise self.fail(where, f"agent {i} starts at {[round(float(v), 3) for v in p]}, "
+                                           f"inside obstacles[{k}] at {list(o.at)}")
         if sc.sim.dt * 2 > sc.sim.duration:
             raise self.fail("sim.duration", "shorter than two time steps")
 

@@ -53,6 +53,12 @@ def run(args: argparse.Namespace) -> int:
     from companion.sim.metrics import summarize
 
     algorithm = args.algorithm or scenario.algorithm
+    # soft problems the control core sees in the combination (not errors: the run goes on)
+    problems = getattr(scenario.control_params(algorithm), "problems", lambda: [])()
+    warnings = [f"{scenario.path}: avoidance: {w}" for w in problems]
+    if not args.json:
+        for w in warnings:
+            print(f"warning: {w}", file=sys.stderr)
     trials = scenario.sim.trials
     progress = None
     if not args.no_progress and sys.stderr.isatty():
@@ -74,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
     summary.setdefault("trials", len(result.metrics))
     summary["file"] = scenario.path
     summary["wall_time_s"] = round(wall_s, 3)
+    summary["warnings"] = warnings
 
     plots: list[str] = []
     if args.plot:

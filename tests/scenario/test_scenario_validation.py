@@ -144,6 +144,7 @@ def test_base_loads_with_the_stable_keys(tmp_path):
         ("agents.positions", [[0, 0]] * 6, "agents.start", ["exactly one of"]),
         ("agents.start", _DELETE, "agents.start", ["exactly one of", "got none"]),
         ("obstacles", [[3.0, 0.0], [3.0, 0.0]], "obstacles[1]", ["same point"]),
+        ("obstacles", [[0.5, 0.0]], "agents.start", ["agent 5 starts", "inside obstacles[0]"]),
         ("safety", {"noncollision": {"danger_zone": 0.5, "safety_radius": 0.6}},
          "safety.noncollision.safety_radius", ["must be < danger_zone"]),
         ("safety", {"version": 2, "boundary": {"radius_of_effect": -0.3}},

@@ -87,3 +87,13 @@ def test_plot_paths():
 
     assert plot_paths("out/a.png") == ("out/a.png", "out/a-centroid.png", "out/a-gradient.png")
     assert plot_paths("b") == ("b.png", "b-centroid.png", "b-gradient.png")
+
+
+def test_soft_problem_is_a_warning_not_an_error(tmp_path):
+    sc = tmp_path / "k.yaml"
+    sc.write_text((ROOT / "configs/scenarios/paper-test1.yaml").read_text()
+                  .replace("kappa: 1.5", "kappa: 0.9"))
+    r = _sim(sc, "--trials", "1", "--duration", "1", "--json")
+    assert r.returncode == 0, r.stderr
+    (w,) = json.loads(r.stdout)["warnings"]
+    assert "kappa 0.9" in w and str(sc) in w
