@@ -10,7 +10,10 @@ with a JSON Schema, so Foxglove plots every field without a plug-in. Topics:
 - ``/agent/event`` (schema ``companion.AgentEvent``): phase changes, failsafes, journal lines.
 
 Writing happens on a writer thread fed by a bounded queue, so a slow SD card never delays the
-control loop: ``record()`` only enqueues (a full queue drops the tick and counts it).
+control loop: ``record()`` only enqueues (a full queue drops the tick and counts it). Chunks
+are small (32 KiB, a couple of seconds of ticks) and flushed at least every second, so a
+crash or a power cut loses at most that much: :func:`read_records` reads a file that never got
+its summary (the process was killed) up to its last complete chunk.
 Vectors are lists in the world frame (x, y [, z]) [m] or [m/s]; times in seconds.
 """
 
@@ -125,7 +128,7 @@ class FlightRecorder:
 
         try:
             with open(self.path, "wb") as f:
-                w = Writer(f)
+                w = Writer(f, chunk_size=32 * 1024)
                 w.start(profile="", library="companion")
                 tick_schema = w.register_schema("companion.AgentTick", "jsonschema", json.dumps(TICK_SCHEMA).encode())
                 event_schema = w.register_schema("companion.AgentEvent", "jsonschema", json.dumps(EVENT_SCHEMA).encode())
@@ -136,10 +139,19 @@ class FlightRecorder:
                 if self._metadata:
                     w.add_metadata("companion", self._metadata)
                 seq = 0
+                last_flush = time.monotonic()
                 while True:
-                    item = self._queue.get()
+                    try:
+                        item = self._queue.get(timeout=0.5)
+                    except queue.Empty:
+                        item = ()
+                    if time.monotonic() - last_flush >= 1.0:
+                        f.flush()   # what the writer has handed over reaches the disk
+                        last_flush = time.monotonic()
                     if item is None:
                         break
+                    if item == ():
+                        continue
                     kind, t_ns, payload = item
                     seq += 1
                     w.add_message(channels[kind], log_time=t_ns, publish_time=t_ns, sequence=seq,
@@ -152,9 +164,35 @@ class FlightRecorder:
 
 def read_records(path: str | Path) -> Iterator[tuple[str, dict[str, Any]]]:
     """Yield (topic, message) from a flight record, in log-time order."""
-    from mcap.reader import make_reader
+    from mcap.exceptions import McapError
+    from mcap.reader import SeekingReader
 
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(log_time_order=True):
-            yield channel.topic, json.loads(message.data)
+        try:
+            reader = SeekingReader(f)
+            reader.get_summary()
+            messages = [(channel.topic, message) for _s, channel, message in reader.iter_messages(log_time_order=True)]
+        except (McapError, EOFError, ValueError):
+            messages = _read_unfinished(f)
+        for topic, message in messages:
+            yield topic, json.loads(message.data)
+
+
+def _read_unfinished(f) -> list:
+    """A record whose writer was killed (no footer): every message up to the first broken record."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    f.seek(0)
+    channels: dict[int, str] = {}
+    out = []
+    try:
+        for record in StreamReader(f, skip_magic=False).records:
+            if isinstance(record, Channel):
+                channels[record.id] = record.topic
+            elif isinstance(record, Message) and record.channel_id in channels:
+                out.append((channels[record.channel_id], record))
+    except Exception:  # the torn end of the file
+        pass
+    out.sort(key=lambda tm: tm[1].log_time)
+    return out

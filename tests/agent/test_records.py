@@ -51,3 +51,23 @@ def test_record_never_blocks_when_the_writer_falls_behind(tmp_path):
         rec.record({"t": float(k)})
     rec.close()
     assert rec.written + rec.dropped == 2000
+
+
+def test_a_killed_writer_leaves_a_readable_record(tmp_path):
+    """Copy the file while the writer is still open (as a SIGKILL or power cut would leave it):
+    what was flushed reads back."""
+    import shutil
+    import time
+
+    rec = FlightRecorder(tmp_path / "live", "s", 1)
+    for k in range(400):           # ~100 KiB of ticks: several chunks
+        rec.record({"t": k * 0.05, "position": [k * 0.01, 0.0, 1.0], "terms": {"formation": [0.0, 0.0]},
+                    "obstacles": [{"id": 0, "mode": "mode2", "frame_rad": 0.0}] * 3, "reasons": ["x" * 100]})
+    time.sleep(1.6)                # the writer's once-a-second flush
+    crashed = tmp_path / "crashed.mcap"
+    shutil.copy(rec.path, crashed)
+    rec.close()
+    ticks = [m for topic, m in read_records(crashed) if topic == "/agent/tick"]
+    assert len(ticks) > 100
+    assert ticks[50]["position"] == [0.5, 0.0, 1.0]
+    assert len([m for topic, m in read_records(rec.path) if topic == "/agent/tick"]) == 400
