@@ -21,9 +21,10 @@ from typing import Any
 
 from companion.errors import ConfigError
 from companion.swarm.launcher import (
-    DEFAULT_SCENARIO, LaunchError, Launcher, SwarmOptions, SwarmResult,
+    DEFAULT_RATE_HZ, DEFAULT_SCENARIO, LaunchError, Launcher, SwarmOptions, SwarmResult,
 )
 from companion.swarm.procs import ProcessSupervisor
+from companion.swarm.summary import summary_dict, write_plots
 from companion.swarm.table import LiveDisplay
 
 
@@ -45,66 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run-dir", type=Path, default=None, metavar="DIR",
                         help="where generated configs, logs and flight records go "
                              "(default: a new temporary directory)")
-    parser.add_argument("--rate", type=float, default=20.0, metavar="HZ",
-                        help="agents' control rate [Hz] (default 20)")
-
-
-def summary_dict(result: SwarmResult) -> dict[str, Any]:
-    """The `companion sim --json` summary (H1's summarize) plus a `swarm` entry."""
-    from companion.sim.metrics import summarize
-
-    sc = result.scenario
-    assert sc is not None and result.metrics is not None
-    eps = _eps(sc)
-    summary = dict(summarize(sc, sc.algorithm, [result.metrics], eps))
-    summary["swarm"] = {
-        "agents": sc.agents.count,
-        "exit_code": result.exit_code,
-        "located": result.located,
-        "collision": result.collision,
-        "launch_to_start_s": _round(result.wall_launch_to_start_s),
-        "start_to_located_s": _round(result.wall_start_to_located_s),
-        "launch_to_located_s": _round(result.wall_launch_to_located_s),
-        "agents_counted": None if result.members is None else int(result.members.sum()),
-        "agent_exit_codes": {str(k): v for k, v in result.agent_exit_codes.items()},
-        "run_dir": str(result.run_dir),
-        "records": [str(p) for p in result.records],
-    }
-    return summary
-
-
-def _round(v: float | None) -> float | None:
-    return None if v is None else round(float(v), 2)
-
-
-def _eps(scenario) -> float:
-    """eps [14] for this scenario, as the simulator reports it."""
-    from companion.sim import metrics
-
-    fn = getattr(metrics, "scenario_eps", None) or getattr(metrics, "eps_for_scenario", None)
-    if fn is not None:
-        return float(fn(scenario))
-    from companion.control import algebraic_connectivity, all_to_all, convergence_radius
-
-    n = scenario.agents.count
-    return float(convergence_radius(scenario.gains.alpha, scenario.gains.beta, n,
-                                    algebraic_connectivity(all_to_all(n))))
-
-
-def write_plots(result: SwarmResult, path: Path) -> list[Path]:
-    """The plots `companion sim --plot` draws, on the observed SITL trajectories."""
-    from companion.sim import plots
-
-    sc = result.scenario
-    assert sc is not None and result.times is not None and result.positions is not None
-    out = [path]
-    fig = plots.plot_trajectories(sc, result.positions, title=f"{sc.name}: SITL swarm")
-    plots.save(fig, path)
-    centroid = path.with_name(f"{path.stem}-centroid{path.suffix or '.png'}")
-    fig = plots.plot_centroid(sc, result.times, result.positions, title=f"{sc.name}: SITL centroid")
-    plots.save(fig, centroid)
-    out.append(centroid)
-    return out
+    parser.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
+                        help=f"agents' control rate [Hz] (default {DEFAULT_RATE_HZ:.0f}: see "
+                             "companion/swarm/launcher.py for why not 20)")
 
 
 def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
@@ -145,14 +89,18 @@ def run(args: argparse.Namespace) -> int:
         return 130
     finally:
         sup.kill_all_now()  # last resort if the event loop itself was torn down mid-way
-    summary = summary_dict(result)
+    if result.metrics is None:
+        print("companion swarm: no trajectory was observed", file=sys.stderr)
+        return 1
+    summary = summary_dict(result, result.eps_m)
     if args.plot is not None:
-        for p in write_plots(result, args.plot):
-            display.message(f"[swarm] plot written: {p}")
+        summary["plots"] = write_plots(result, args.plot, result.eps_m)
     if args.json:
         print(json.dumps(summary, default=float))
     else:
         print_human(result, summary)
+        for p in summary.get("plots", []):
+            print(f"  plot: {p}")
     return result.exit_code
 
 

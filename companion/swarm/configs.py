@@ -13,6 +13,7 @@ every agent, so the graph is complete without scouting.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -80,6 +81,17 @@ def default_altitude(index: int) -> float:
     return round(1.0 + 0.25 * index, 3)
 
 
+# A virtual swarm runs 1 + N processes on one machine: scheduling hiccups of 60-90 ms were
+# measured with six agents on two cores (the watchdog's default 3 periods at 50 Hz is 60 ms and
+# tripped). On a Pi with one agent the default stays; here the loop may be silent 0.25 s.
+VIRTUAL_WATCHDOG_S = 0.25
+
+
+def virtual_watchdog_periods(rate_hz: float) -> float:
+    """watchdog_periods for a virtual agent: at least 3, and at least VIRTUAL_WATCHDOG_S."""
+    return float(max(3, math.ceil(VIRTUAL_WATCHDOG_S * rate_hz)))
+
+
 def drone_config_dict(
     *,
     index: int,
@@ -111,7 +123,8 @@ def drone_config_dict(
         },
         "flight": {"altitude_m": altitude_m},
         "control": {"rate_hz": rate_hz},
-        "failsafe": {"on_sigterm": "land", **(failsafe or {})},
+        "failsafe": {"on_sigterm": "land",
+                     "watchdog_periods": virtual_watchdog_periods(rate_hz), **(failsafe or {})},
         "start": {"barrier_timeout_s": barrier_timeout_s, "wait_for_command": True},
         "records": {"directory": str(records_dir)},
     }

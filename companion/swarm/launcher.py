@@ -43,6 +43,7 @@ from companion.swarm.configs import (
 from companion.swarm.observer import ObservedState, SwarmObserver
 from companion.swarm.ports import SwarmPorts, allocate_swarm_ports
 from companion.swarm.procs import Child, ChildExited, ProcessSupervisor, parse_ready_line
+from companion.swarm.summary import any_collision, eps_for_scenario, evaluate_members
 from companion.swarm.table import AgentView, LiveDisplay, SwarmView
 from companion.swarm.trajectory import TrackRecorder, centroid_path, centroid_speed
 
@@ -55,6 +56,13 @@ DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios"
 WAITING_PHASES = frozenset({"ready", "waiting_start", "waiting"})
 FLYING_PHASE = "offboard"
 DOWN_PHASES = frozenset({"landed", "released", "done", "disarmed"})
+
+# The agents' control rate for a virtual swarm. Not the agent's 20 Hz default: Table 2's
+# formation gain beta = 5 with six agents all-to-all is a loop gain of beta * N = 30 1/s, i.e.
+# 1.5 per tick at 20 Hz; with the one-tick age of telemetry and neighbours' states the loop
+# rings (measured on thesis test 1: formation term +-5..10 m/s, saturating max_speed, never at
+# rest in 60 s). At 50 Hz it is 0.6 per tick (the simulator's dt 0.02 s) and the swarm settles.
+DEFAULT_RATE_HZ = 50.0
 
 SAMPLE_PERIOD_S = 0.1   # trajectory sampling [s] (agents publish at 20 Hz)
 VIEW_PERIOD_S = 0.5     # live table refresh [s]
@@ -94,7 +102,7 @@ class SwarmOptions:
     timeout_s: float = 120.0            # mission time limit after start [s]
     run_dir: Path | None = None         # default: a new temporary directory
     swarm_name: str | None = None       # default: unique per run (Zenoh key prefix)
-    rate_hz: float = 20.0
+    rate_hz: float = DEFAULT_RATE_HZ
     startup_timeout_s: float = 90.0     # SITL ready + agents airborne and waiting
     land_timeout_s: float = 40.0        # from the land command until every agent exited
     stop_when_located: bool = True
@@ -136,6 +144,7 @@ class SwarmResult:
     located: bool = False
     collision: bool = False
     metrics: Any = None                 # companion.sim.metrics.TrialMetrics
+    eps_m: float | None = None          # [14], the default success tolerance
     summary: dict[str, Any] | None = None
     times: np.ndarray | None = None     # (T,) [s since start]
     positions: np.ndarray | None = None  # (T, N, 2) [m, world]
@@ -489,17 +498,19 @@ class Launcher:
 
     # ------------------------------------------------------------------------- evaluation
     def _evaluate(self, scenario: Scenario, track: TrackRecorder) -> None:
-        from companion.sim.metrics import evaluate_trajectory
-
         res = self.result
         times, positions = track.arrays()
         res.times, res.positions = times, positions
+        if len(times) == 0:
+            res.exit_code = 1
+            return
+        eps = eps_for_scenario(scenario)
+        res.eps_m = eps
         members = res.members if res.members is not None else np.ones(positions.shape[1], bool)
-        metrics = _evaluate_members(scenario, times, positions, members)
+        metrics = evaluate_members(scenario, times, positions, members, eps)
         res.metrics = metrics
         res.located = bool(metrics.located)
-        res.collision = bool(metrics.collision) or bool(
-            evaluate_trajectory(scenario, times, _fill_nan(positions)).collision)
+        res.collision = bool(metrics.collision) or any_collision(scenario, times, positions, eps)
         res.exit_code = 0 if res.located and not res.collision else 1
 
 
@@ -513,50 +524,21 @@ async def _sitl_status(ctx: SwarmContext) -> dict[str, Any] | None:
         return {"error": repr(exc)}
 
 
-def _fill_nan(positions: np.ndarray) -> np.ndarray:
-    """Replace NaN (not heard from yet) by the agent's first known position."""
-    out = positions.copy()
-    for i in range(out.shape[1]):
-        col = out[:, i, :]
-        ok = np.all(np.isfinite(col), axis=1)
-        if not ok.any():
-            col[:] = 1e6 + 10.0 * i  # never seen: far away, harmless for the metrics
-            continue
-        first = int(np.argmax(ok))
-        col[:first] = col[first]
-        # after that, sample-and-hold already keeps the last known position
-    return out
-
-
-def _evaluate_members(scenario: Scenario, times: np.ndarray, positions: np.ndarray,
-                      members: np.ndarray):
-    """The simulator's metrics on the agents still in the formation."""
-    import dataclasses
-
-    from companion.sim.metrics import evaluate_trajectory
-
-    pos = _fill_nan(positions)
-    if members.all() or not members.any():
-        return evaluate_trajectory(scenario, times, pos)
-    sub = dataclasses.replace(scenario, agents=dataclasses.replace(
-        scenario.agents, count=int(members.sum())))
-    return evaluate_trajectory(sub, times, pos[:, members, :])
-
-
 class _LocatedJudge:
     """Decides "located" during the flight with the same metrics the summary uses."""
 
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
+        self.eps_m = eps_for_scenario(scenario)
         self.last_error = math.nan
 
     @staticmethod
     def tolerance(scenario: Scenario) -> float | None:
-        return scenario.success.tolerance_m
+        return scenario.success.tolerance_m or eps_for_scenario(scenario)
 
     def located(self, times: np.ndarray, positions: np.ndarray, members: np.ndarray) -> bool:
         if len(times) < 5 or not members.any():
             return False
-        m = _evaluate_members(self.scenario, times, positions, members)
+        m = evaluate_members(self.scenario, times, positions, members, self.eps_m)
         self.last_error = float(m.final_centroid_error_m)
         return bool(m.located)
