@@ -12,8 +12,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import socket
-import sys
 import time
 from dataclasses import dataclass
 

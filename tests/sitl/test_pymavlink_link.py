@@ -1,6 +1,5 @@
 """pymavlink (an independent MAVLink implementation with its own PX4 mode table) on the wire."""
 
-import math
 import time
 
 import pytest
