@@ -123,6 +123,10 @@ def draw_environment(ax, scenario, *, boxes: Iterable[BoxView] | None = None,
         _draw_box(ax, box, "#c00000", 0.8 if box.agent is None else 0.35,
                   None if seen_labels else "virtual box")
         seen_labels = True
+    a = scenario.agents
+    if a.formation == "rotating_circle" and a.center is not None:
+        ax.add_patch(Circle(a.center, a.radius, fill=False, ec="black", lw=1.0, ls="--",
+                            label="commanded formation circle [24]"))
     tx, ty = scenario.signal.target if target is None else target
     ax.plot([tx], [ty], marker="*", ms=16, color="#ffbf00", mec="black", zorder=6,
             ls="none", label="target")
