@@ -438,6 +438,9 @@ class Agent:
         if self.phase is not Phase.OFFBOARD:
             return
 
+        if self.watchdog.detector.escalated:
+            # The watchdog landed the vehicle from its thread while we were stuck: that LAND is ours.
+            self.supervisor.offboard.released()
         decision = self.supervisor.step(TickInputs(
             now=now, last_pose_t=pose.t_rx if pose is not None else None,
             last_telemetry_t=tel.last_rx_t, connected=tel.connected, flight_mode=tel.flight_mode,

@@ -71,11 +71,55 @@ def test_sigterm_lands_before_exit(flight):
     assert f.current_speed() < 0.1
 
 
-def test_frozen_event_loop_vehicle_stops_within_a_few_periods(flight):
-    """SIGUSR1 blocks the agent's event loop for 3 s (fault-injection hook); MAVSDK would keep
-    re-sending the last velocity. The watchdog thread must zero it: we time the vehicle."""
-    f = flight(extra_env={"COMPANION_FREEZE_S": "3"})
+class NotifySocket:
+    """A systemd stand-in: the AF_UNIX datagram socket of NOTIFY_SOCKET, timestamps each message."""
+
+    def __init__(self, path):
+        import socket
+        import threading
+
+        self.path = str(path)
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(self.path)
+        self.sock.settimeout(0.2)
+        self.messages = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(4096)
+            except OSError:
+                continue
+            self.messages.append((time.monotonic(), data.decode()))
+
+    def watchdog_times(self):
+        return [t for t, m in self.messages if "WATCHDOG=1" in m.split("\n")]
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(1)
+        self.sock.close()
+
+
+def test_frozen_event_loop_vehicle_stops_within_a_few_periods(flight, tmp_path):
+    """SIGUSR1 blocks the agent's event loop for 5 s (fault-injection hook); MAVSDK would keep
+    re-sending the last velocity. The watchdog thread must zero it (we time the vehicle), then,
+    the loop still stuck after 3 s (failsafe.pose_stale_land_s), land it from its own thread.
+    Under systemd the keep-alive WATCHDOG=1 must stop for as long as the loop is stuck."""
+    notify = NotifySocket(tmp_path / "notify.sock")
+    try:
+        _frozen_loop(flight, notify)
+    finally:
+        notify.close()
+
+
+def _frozen_loop(flight, notify):
+    f = flight(extra_env={"COMPANION_FREEZE_S": "5", "NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "400000"})
     _fly_until_moving(f)
+    assert any(m.startswith("READY=1") for _, m in notify.messages)
     t0 = time.monotonic()
     f.agent.send_signal(signal.SIGUSR1)
     stopped_at = None
@@ -89,9 +133,27 @@ def test_frozen_event_loop_vehicle_stops_within_a_few_periods(flight):
     print(f"frozen loop: vehicle below 0.05 m/s {reaction:.3f} s after the freeze began")
     # watchdog 3 periods (0.15 s) + MAVLink + the stub's 0.15 s velocity lag to settle below 0.05 m/s
     assert reaction < 1.2
+    # still frozen: the watchdog itself lands the vehicle (PX4 LAND: it descends)
+    f.out.wait_for("landing from the watchdog", 4)
+    t_land = time.monotonic() - t0
+    z0 = f.probe.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=1).z
+    time.sleep(0.8)
+    while f.probe.recv_match(type="LOCAL_POSITION_NED", blocking=False) is not None:
+        pass
+    z1 = f.probe.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=1).z
+    assert z1 > z0 + 0.1, f"not descending while the loop is frozen (NED z {z0:.2f} -> {z1:.2f})"
+    assert t_land < 4.5, "the watchdog landed only after the loop woke up"
+    print(f"frozen loop: watchdog LAND {t_land:.2f} s into the freeze")
     f.out.wait_for("failsafe: LAND (control loop stalled)", 10)
     f.out.wait_for("landed and disarmed", 20)
     assert f.wait_exit(10) == 1
+    # keep-alives every 0.2 s while healthy, none during the 3 s freeze, STOPPING=1 at the end
+    pings = notify.watchdog_times()
+    before = [t for t in pings if t < t0]
+    assert len(before) >= 5 and max(b - a for a, b in zip(before[-5:], before[-4:])) < 0.35
+    gap = min(t for t in pings if t > t0) - max(before)
+    assert gap > 4.5, f"WATCHDOG=1 kept coming while the loop was frozen (gap {gap:.2f} s)"
+    assert any(m.startswith("STOPPING=1") for _, m in notify.messages)
 
 
 def test_pilot_leaving_offboard_wins_and_the_agent_never_reenters_it(flight):
