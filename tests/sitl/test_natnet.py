@@ -183,3 +183,26 @@ def test_multicast_on_loopback():
             assert rbs[1]["p"] == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
         finally:
             sock.close()
+
+
+def test_an_independent_natnet_client_from_pypi_reads_the_stream():
+    """natnet (PyPI, MIT, T. Schneider) as a third reader; skipped where it is not installed."""
+    natnet = pytest.importorskip("natnet")
+    cmd_port = free_udp_block(4)
+    with run_sitl("--vehicles", "2", "--base-port", str(cmd_port + 2), "--natnet", "--natnet-unicast",
+                  "--natnet-command-port", str(cmd_port), "--natnet-data-port", str(cmd_port + 1)):
+        frames, descs = [], []
+        client = natnet.NatNetClient(server_ip_address="127.0.0.1", local_ip_address="127.0.0.1",
+                                     command_port=cmd_port, data_port=cmd_port + 1, use_multicast=False)
+        client.on_data_description_received_event.handlers.append(descs.append)
+        client.on_data_frame_received_event.handlers.append(frames.append)
+        with client:
+            client.request_modeldef()
+            for _ in range(10):
+                time.sleep(0.1)
+                client.update_sync()
+        assert frames and descs
+        assert [(d.name, d.id_num) for d in descs[-1].rigid_bodies] == [("drone1", 1), ("drone2", 2)]
+        bodies = {rb.id_num: rb for rb in frames[-1].rigid_bodies}
+        assert bodies[2].pos == pytest.approx(motive_from_world(0.0, 1.0, 0.0), abs=1e-6)
+        assert bodies[1].tracking_valid and bodies[2].tracking_valid
