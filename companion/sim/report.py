@@ -80,6 +80,24 @@ def run_one(scenario, algorithm: int | None, *, trials: int | None = None,
     return row
 
 
+#: velocity lag [s] of the "with dynamics" rows: a drone that is not a single integrator
+VARIANT_LAG_S = 0.3
+
+
+def safety_variants(scenario) -> list:
+    """The path scenario with safety version 1 and 2, without and with a velocity lag."""
+    import dataclasses
+
+    out = []
+    for version in (1, 2):
+        for lag in (0.0, VARIANT_LAG_S):
+            out.append(dataclasses.replace(
+                scenario,
+                safety=dataclasses.replace(scenario.safety, version=version),
+                dynamics=dataclasses.replace(scenario.dynamics, lag_s=lag)))
+    return out
+
+
 def _num(v, digits: int = 1) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
@@ -114,7 +132,8 @@ def markdown(rows: Sequence[Row], *, command: str) -> str:
         out += [
             "",
             "Boundary avoidance on the ellipse of 3.2.1.3 (agent 1 applies it, agent 2 does "
-            "not): largest distance beyond the boundary [m].",
+            "not): largest distance beyond the boundary [m], for safety version 1 and 2, "
+            f"without and with a {VARIANT_LAG_S:g} s first-order velocity lag (Figures 20-23).",
             "",
             "| scenario | thesis figure | safety version | delay [s] | lag [s] | agent 1 | agent 2 |",
             "|---|---|---|---|---|---|---|",
@@ -165,8 +184,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         scenarios = [s for s in scenarios if s.name in args.only]
     for sc in scenarios:
-        algorithms = (sc.algorithm,) if sc.reference is not None else (1, 2)
-        for alg in algorithms:
+        if sc.reference is not None:  # path following: safety version x velocity lag (Figs 20-23)
+            for variant in safety_variants(sc):
+                print(f"{variant.name} v{variant.safety.version} lag {variant.dynamics.lag_s:g} ...",
+                      file=sys.stderr, end=" ", flush=True)
+                row = run_one(variant, variant.algorithm, trials=args.trials, seed=args.seed)
+                print(f"overshoot {row.overshoot_m}", file=sys.stderr)
+                rows.append(row)
+            continue
+        for alg in (1, 2):
             print(f"{sc.name} algorithm {alg} ...", file=sys.stderr, end=" ", flush=True)
             row = run_one(sc, alg, trials=args.trials, seed=args.seed)
             print(f"{row.summary.get('located')}/{row.summary.get('trials')} located, "

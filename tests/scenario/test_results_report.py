@@ -34,3 +34,11 @@ def test_markdown_rows():
          "eps_m": 0.25}
     md = report.markdown([report.Row(scenario=sc, algorithm=2, summary=s)], command="x")
     assert "| lab-1 | Figure 28 (1) / 29 / 30 / 31 | 2 | 19/20 | 0 | 1 | 0 | 11.2 | 0.004 | 0.25 |" in md
+
+
+def test_safety_variants_cover_both_versions_with_and_without_lag():
+    sc = load_scenario("configs/scenarios/boundary-ellipse-delay700.yaml")
+    v = report.safety_variants(sc)
+    assert [(s.safety.version, s.dynamics.lag_s) for s in v] == [
+        (1, 0.0), (1, report.VARIANT_LAG_S), (2, 0.0), (2, report.VARIANT_LAG_S)]
+    assert all(s.dynamics.delay_s == 0.7 and s.safety.boundary.agents == (0,) for s in v)
