@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass
 
@@ -72,6 +73,7 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         self.rx.robust_parsing = True
         self.sent = 0
         self.received = 0
+        self.errors = 0
 
     @property
     def faults(self) -> FaultState:
@@ -134,7 +136,12 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
             if msg.get_type() == "BAD_DATA":
                 continue
             self.received += 1
-            vehicle.handle(msg, now)
+            try:
+                vehicle.handle(msg, now)
+            except Exception as e:   # a message we cannot use must not stop the vehicle
+                self.errors += 1
+                if self.errors <= 5:
+                    print(f"sitl: vehicle {self.index}: {msg.get_type()} not handled: {e!r}", file=sys.stderr)
 
 
 class World:
