@@ -21,7 +21,7 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.bench.machine import machine_facts
+from companion.bench.machine import load_average, machine_facts
 from companion.bench.readme import render_table, rewrite_readme
 from companion.bench.results import BenchmarkResult, NotReady
 
@@ -63,6 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_benchmark(name: str, ctx: BenchContext) -> BenchmarkResult:
     t0 = time.perf_counter()
+    load_before = load_average()
     module = importlib.import_module(BENCHMARKS[name])  # our own module: failing here is a bug
     targets = list(getattr(module, "TARGETS", []))
     try:
@@ -77,6 +78,9 @@ def run_benchmark(name: str, ctx: BenchContext) -> BenchmarkResult:
         result = BenchmarkResult(name, "error", f"{type(exc).__name__}: {exc}", notes=tb[-8:],
                                  targets=targets)
     result.duration_s = time.perf_counter() - t0
+    # the machine is shared: say how busy it was, so a reader can judge the numbers
+    result.facts["load_average_before"] = load_before
+    result.facts["load_average_after"] = load_average()
     return result
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import shutil
 import subprocess
 import tempfile
@@ -121,22 +122,25 @@ async def _profile(ctx, flight: Flight, seconds: float, settle_s: float) -> None
     for name, pid in targets.items():
         out = out_dir / f"{name}.txt"
         procs[name] = (await asyncio.create_subprocess_exec(
-            spy, "record", "-p", str(pid), "-d", str(int(seconds)), "-r", "200", "-f", "raw",
+            spy, "record", "-p", str(pid), "-d", str(int(seconds)), "-r", "500", "-f", "raw",
             "--nonblocking", "-o", str(out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE), out)
     for name, (proc, out) in procs.items():
         _, err = await proc.communicate()
         if out.exists():
-            flight.profiles[name] = summarise_collapsed(out.read_text())
+            flight.profiles[name] = summarise_collapsed(
+                out.read_text(), focus="_tick" if name.startswith("agent") else None)
         else:
             flight.profiles[name] = [f"py-spy failed: {err.decode(errors='replace')[-300:]}"]
     shutil.rmtree(out_dir, ignore_errors=True)
 
 
-def summarise_collapsed(text: str, top: int = 12) -> list[str]:
-    """Top functions of py-spy's raw (collapsed-stack) output, by own and by inclusive share."""
+def summarise_collapsed(text: str, top: int = 12, focus: str | None = None) -> list[str]:
+    """Top functions of py-spy's raw (collapsed-stack) output, by own and by inclusive share;
+    with `focus` (a function name, e.g. "_tick"), also what the samples inside it were doing."""
     own: Counter = Counter()
     incl: Counter = Counter()
-    total = 0
+    inside: Counter = Counter()
+    total = inside_total = 0
     for line in text.splitlines():
         stack, _, count = line.rpartition(" ")
         if not stack or not count.isdigit():
@@ -147,12 +151,24 @@ def summarise_collapsed(text: str, top: int = 12) -> list[str]:
         own[frames[-1]] += n
         for f in set(frames):
             incl[f] += n
+        if focus is not None:
+            at = next((i for i, f in enumerate(frames) if f.split(" (")[0].endswith(focus)), None)
+            if at is not None:
+                inside_total += n
+                below = frames[at + 1:]
+                for f in set(below[:3]):  # the focus' callees, up to three levels down
+                    inside[f] += n
+                if not below:
+                    inside["(own code)"] += n
     if not total:
         return ["(no samples: the process was idle or py-spy could not read it)"]
-    lines = [f"-- py-spy: {total} samples; top by own time (% of samples)"]
+    lines = [f"-- py-spy: {total} samples of busy threads; top by own time (% of samples)"]
     lines += [f"{100.0 * c / total:5.1f} %  {f}" for f, c in own.most_common(top)]
     lines.append("-- top by inclusive time (% of samples)")
     lines += [f"{100.0 * c / total:5.1f} %  {f}" for f, c in incl.most_common(top)]
+    if focus is not None and inside_total:
+        lines.append(f"-- inside {focus}: {inside_total} samples; callees up to 3 levels (% of those)")
+        lines += [f"{100.0 * c / inside_total:5.1f} %  {f}" for f, c in inside.most_common(top)]
     return lines
 
 
@@ -166,7 +182,7 @@ def fly(repo: Path, agents: int, window_s: float, *, profile_s: float = 0.0, log
     run_dir = Path(tempfile.mkdtemp(prefix=f"bench-flight-{agents}-"))
     settle_s = 1.0
     # mission timeout counts from the start command: takeoff + offboard entry + window
-    takeoff_allowance_s = 30.0 + 0.5 * agents
+    takeoff_allowance_s = 60.0 + 2.5 * agents  # arming, takeoff, offboard entry on a loaded machine
 
     def stamp(ctx) -> None:
         flight.start_cmd_wall = _wall_from_monotonic(ctx.t_start)
@@ -204,7 +220,10 @@ def fly(repo: Path, agents: int, window_s: float, *, profile_s: float = 0.0, log
             flight.events[aid] = read_event_times(path)
     flight.ok = bool(flight.ticks) and flight.machine_cpu is not None
     if not flight.ok:
-        flight.error = f"no flight records or no samples (exit {res.exit_code}, error {res.error})"
+        reached = sum(1 for hist in res.phases.values() if any(ph == "offboard" for _, ph in hist))
+        flight.error = (f"{reached} of {agents} agents reached offboard before the mission timeout "
+                        f"({opts.timeout_s:.0f} s after start); exit {res.exit_code}"
+                        + (f", {res.error}" if res.error else ""))
     return flight
 
 
@@ -266,14 +285,17 @@ def missed_fraction(flight: Flight, skip_s: float = 1.0) -> tuple[float, float, 
     return late / ticks, overruns / ticks, ticks
 
 
+def cpu_percent(samples: list[procstat.ProcSample]) -> float | None:
+    """CPU use between the first and last sample [% of one core]."""
+    if len(samples) < 2 or samples[-1].t <= samples[0].t:
+        return None
+    return 100.0 * (samples[-1].cpu_s - samples[0].cpu_s) / (samples[-1].t - samples[0].t)
+
+
 def cpu_per_agent(flight: Flight) -> list[float]:
     """Each agent's CPU use over the window [% of one core]."""
-    out = []
-    for name, samples in flight.proc.items():
-        if name.startswith("agent-") and len(samples) >= 2:
-            dt = (len(samples) - 1) * 1.0
-            out.append(100.0 * (samples[-1].cpu_s - samples[0].cpu_s) / dt)
-    return out
+    out = [cpu_percent(ss) for name, ss in flight.proc.items() if name.startswith("agent-")]
+    return [c for c in out if c is not None]
 
 
 def startup_times(flight: Flight) -> list[float]:
@@ -364,13 +386,16 @@ def run(ctx) -> BenchmarkResult:
         if fl.machine_cpu is not None:
             c0, c1, w = fl.machine_cpu
             result.add(f"flight.scale.agents{n}.machine_cpu_percent", "% machine",
-                       [100.0 * (c1 - c0) / w / max(1, len(__import__('os').sched_getaffinity(0)))])
-        sitl_cpu = fl.proc.get("sitl", [])
-        if len(sitl_cpu) >= 2:
-            result.add(f"flight.scale.agents{n}.sitl_cpu_percent", "% core",
-                       [100.0 * (sitl_cpu[-1].cpu_s - sitl_cpu[0].cpu_s) / (len(sitl_cpu) - 1)])
+                       [100.0 * (c1 - c0) / w / max(1, len(os.sched_getaffinity(0)))],
+                       "every process on the machine (other users included)")
+        sitl_cpu = cpu_percent(fl.proc.get("sitl", []))
+        if sitl_cpu is not None:
+            result.add(f"flight.scale.agents{n}.sitl_cpu_percent", "% core", [sitl_cpu])
+            cores = max(1, len(os.sched_getaffinity(0)))
+            result.add(f"flight.scale.agents{n}.swarm_cpu_percent", "% machine",
+                       [(sum(cpu) + sitl_cpu) / cores], "agents + SITL world, share of all cores")
         if late < MISSED_LIMIT:
-            largest = n
+            largest = max(largest, n)
         for name, lines in fl.profiles.items():
             result.profile.append(f"== py-spy, {name}, {n}-agent flight ==")
             result.profile.extend(lines)
@@ -381,6 +406,10 @@ def run(ctx) -> BenchmarkResult:
                             [f"flight.scale.agents{n}.missed_deadlines" for n in sizes], "value"))
         result.info.append((f"agent CPU at {'/'.join(map(str, sizes))} agents",
                             [f"flight.scale.agents{n}.agent_cpu_percent" for n in sizes], "median"))
-        result.info.append((f"machine CPU at {'/'.join(map(str, sizes))} agents",
+        result.info.append((f"SITL world CPU at {'/'.join(map(str, sizes))} agents",
+                            [f"flight.scale.agents{n}.sitl_cpu_percent" for n in sizes], "value"))
+        result.info.append((f"swarm (agents + SITL) CPU, share of the machine, at {'/'.join(map(str, sizes))} agents",
+                            [f"flight.scale.agents{n}.swarm_cpu_percent" for n in sizes], "value"))
+        result.info.append((f"whole machine CPU (other users included) at {'/'.join(map(str, sizes))} agents",
                             [f"flight.scale.agents{n}.machine_cpu_percent" for n in sizes], "value"))
     return result

@@ -7,6 +7,7 @@ utime + stime of the process and its threads (Zenoh and MAVSDK run their own thr
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +17,7 @@ _CLK_TCK = os.sysconf("SC_CLK_TCK")
 @dataclass(frozen=True)
 class ProcSample:
     pid: int
+    t: float  # time.monotonic() of the sample [s]
     rss_mb: float
     cpu_s: float  # user + system time so far [s]
     threads: int
@@ -38,7 +40,7 @@ def sample(pid: int) -> ProcSample | None:
     # fields after the command name (which may contain spaces) start at ")"
     fields = stat[stat.rindex(")") + 2 :].split()
     utime, stime = int(fields[11]), int(fields[12])
-    return ProcSample(pid, rss_kb / 1024.0, (utime + stime) / _CLK_TCK, threads)
+    return ProcSample(pid, time.monotonic(), rss_kb / 1024.0, (utime + stime) / _CLK_TCK, threads)
 
 
 def children_of(pid: int) -> list[int]:
