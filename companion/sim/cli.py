@@ -39,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plot", metavar="FILE.png", default=None,
                         help="draw trajectories to FILE.png, and FILE-centroid.png, "
                              "FILE-gradient.png beside it")
+    parser.add_argument("--engine", choices=("batched", "per_agent"), default="batched",
+                        help="batched: all trials at once (fast); per_agent: every agent through "
+                             "its own AgentController, as flight runs it (slow, a cross-check)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
 
@@ -66,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     try:
         result = simulate(scenario, trials=trials, seed=scenario.sim.seed, algorithm=algorithm,
-                          progress=progress)
+                          progress=progress, engine=args.engine)
     except ConfigError as err:  # the control core refused a combination of the file's keys
         print(err, file=sys.stderr)
         return EXIT_UNUSABLE
@@ -80,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
     summary.setdefault("trials", len(result.metrics))
     summary["file"] = scenario.path
     summary["wall_time_s"] = round(wall_s, 3)
+    summary["engine"] = args.engine
     summary["warnings"] = warnings
 
     plots: list[str] = []
