@@ -1,0 +1,115 @@
+"""AgentController: the flight façade. Invariants (finite, speed cap), input checks, mode
+table, and that it is the batched law with one row."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.control import (AgentController, ControlParams, Law, LawState, NeighbourObs,
+                               SafetyParams, formation_offsets)
+
+OFF = formation_offsets("circle", 6, 0.5)
+OBS = np.array([[3.0, 0.0], [2.5, 1.0], [3.2, -0.8]])
+
+
+def signal(p):
+    return -np.sum((np.asarray(p) - np.array([6.0, 0.0])) ** 2, axis=-1)
+
+
+def obs_for(pos, slot):
+    others = [j for j in range(len(pos)) if j != slot]
+    return NeighbourObs(pos[others], signal(pos[others]), np.array(others))
+
+
+coord = st.floats(-10, 10, allow_nan=False)
+
+
+@pytest.mark.slow
+@settings(max_examples=150, deadline=None)
+@given(pts=st.lists(st.tuples(coord, coord), min_size=6, max_size=6),
+       obs=st.lists(st.tuples(coord, coord), min_size=0, max_size=3),
+       alg=st.sampled_from([1, 2]), version=st.sampled_from([0, 1, 2]),
+       norm=st.sampled_from(["selective", "always", "never", "saturate"]))
+def test_command_is_finite_and_capped_for_any_finite_input(pts, obs, alg, version, norm):
+    safety = SafetyParams(version=version, boundary=((0.0, 7.0), (-3.0, 3.0)))
+    p = ControlParams(algorithm=alg, normalisation=norm, safety=safety)
+    pos = np.array(pts)
+    ctrl = AgentController(p, OFF, 0)
+    o = np.array(obs).reshape(-1, 2)
+    for k in range(3):
+        cmd = ctrl.step(0.02 * k, pos[0], float(signal(pos[0])), obs_for(pos, 0), o, np.arange(len(o)))
+        assert np.all(np.isfinite(cmd.velocity))
+        assert np.hypot(*cmd.velocity) <= p.max_speed * (1 + 1e-12)
+        assert math.isfinite(cmd.shared_signal) and math.isfinite(cmd.J_q)
+
+
+def test_agents_on_top_of_each_other_and_of_an_obstacle():
+    pos = np.full((6, 2), 3.0)
+    pos[:, 1] = 0.0
+    for alg in (1, 2):
+        for version in (0, 1, 2):
+            p = ControlParams(algorithm=alg, safety=SafetyParams(version=version))
+            ctrl = AgentController(p, OFF, 0)
+            cmd = ctrl.step(0.0, pos[0], float(signal(pos[0])), obs_for(pos, 0), OBS[:1], [7])
+            assert np.all(np.isfinite(cmd.velocity)) and cmd.in_keepout
+            assert not cmd.gradient_valid  # all rows identical: degenerate
+
+
+def test_bad_input_is_refused_with_a_message():
+    ctrl = AgentController(ControlParams(), OFF, 0)
+    pos = OFF + 1.0
+    with pytest.raises(ValueError, match="position"):
+        ctrl.step(0.0, [np.nan, 0.0], -1.0, obs_for(pos, 0))
+    with pytest.raises(ValueError, match="signal"):
+        ctrl.step(0.0, [0.0, 0.0], math.inf, obs_for(pos, 0))
+    with pytest.raises(ValueError, match="slots"):
+        ctrl.step(0.0, [0.0, 0.0], -1.0, NeighbourObs(pos[:2], signal(pos[:2]), np.array([0, 1])))
+    with pytest.raises(ValueError, match="slot"):
+        AgentController(ControlParams(), OFF, 6)
+
+
+def test_mode_table_grows_and_shrinks_with_what_is_sensed():
+    ctrl = AgentController(ControlParams(), OFF, 0)
+    pos = OFF + np.array([2.0, 0.0])
+    pos[0] = [2.6, 0.0]  # within kappa of all three
+    ctrl.step(0.0, pos[0], float(signal(pos[0])), obs_for(pos, 0), OBS, [10, 11, 12])
+    assert set(ctrl.mode_table) == {10, 11, 12}
+    ctrl.step(0.02, pos[0], float(signal(pos[0])), obs_for(pos, 0), OBS[:1], [10])
+    assert set(ctrl.mode_table) == {10}
+    far = OBS[:1] + 10.0  # passed in but beyond kappa: [12] deletes it
+    ctrl.step(0.04, pos[0], float(signal(pos[0])), obs_for(pos, 0), far, [10])
+    assert ctrl.mode_table == {}
+
+
+def test_agent_step_is_the_batched_law_with_one_row():
+    """Six agents stepped one at a time through AgentController give bit-identical commands to
+    one Law.step over the batch (agents, 1)."""
+    for alg in (1, 2):
+        p = ControlParams(algorithm=alg, safety=SafetyParams(version=2, boundary=((0, 7), (-3, 3))))
+        rng = np.random.default_rng(alg)
+        pos = OFF + np.array([2.2, 0.1]) + rng.normal(0, 0.05, (6, 2))
+        ctrls = [AgentController(p, OFF, i) for i in range(6)]
+        law, state = Law(p), LawState.initial(p, (6, 1))
+        M = len(OBS)
+        mode = np.zeros((M, 6, 1), np.int8)
+        frame = np.zeros((2, M, 6, 1)); frame[0] = 1.0
+        shared = signal(pos)
+        for k in range(40):
+            J = signal(pos)
+            single = [c.step(0.02 * k, pos[i], float(J[i]), NeighbourObs(
+                pos[[j for j in range(6) if j != i]], shared[[j for j in range(6) if j != i]],
+                np.array([j for j in range(6) if j != i])),
+                OBS, np.arange(M)) for i, c in enumerate(ctrls)]
+            nb = np.concatenate([pos.T, shared[None]])[:, :, None, None]  # (3, K, 1, 1)
+            mask = (1 - np.eye(6))[:, :, None]
+            rel = pos.T[:, None, :, None] - OBS.T[:, :, None, None]
+            out = law.step(state, pos.T[:, :, None], J[:, None], OFF.T[:, :, None], nb, mask,
+                           OFF.T[:, :, None, None], rel, mode, frame)
+            mode, frame = out.mode, out.frame
+            v_single = np.array([c.velocity for c in single])
+            assert np.array_equal(v_single, out.v[:, :, 0].T), k
+            shared = out.shared[:, 0]
+            pos = pos + 0.02 * v_single

@@ -1,0 +1,46 @@
+"""The batched engine against the per-agent path flight runs; comms variants; progress."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from companion.scenario import load_scenario
+from companion.sim.engine import run, setup_from_scenario, simulate
+
+SC = "configs/scenarios/{}.yaml"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, seconds", [("paper-test1", 5.0), ("lab-3", 10.0), ("alg1-limitation", 4.0)])
+def test_batched_and_per_agent_give_the_same_trajectories(name, seconds):
+    sc = load_scenario(SC.format(name))
+    for alg in (1, 2):
+        st = setup_from_scenario(sc, trials=3, seed=5, algorithm=alg)
+        st.steps = int(seconds / st.dt)
+        a = run(st, scenario=sc, engine="batched")
+        b = run(st, scenario=sc, engine="per_agent")
+        assert np.max(np.abs(a.positions - b.positions)) <= 1e-9
+        assert a.summary == b.summary
+
+
+def test_range_graph_and_drops_run_and_stay_finite():
+    sc = load_scenario(SC.format("paper-test1"))
+    st = setup_from_scenario(sc, trials=4, seed=2)
+    st.steps = 300
+    st.graph, st.range_m, st.drop_rate = "range", 2.0, 0.3
+    r = run(st, scenario=sc)
+    assert np.all(np.isfinite(r.positions))
+    st2 = dataclasses.replace(st, graph="all_to_all", drop_rate=0.3)
+    r2 = run(st2, scenario=sc)
+    assert np.all(np.isfinite(r2.positions))
+
+
+def test_simulate_reports_progress_and_eps():
+    sc = load_scenario(SC.format("paper-test1"))
+    seen = []
+    r = simulate(sc, trials=2, seed=3, progress=lambda d, t: seen.append((d, t)))
+    assert seen[-1][0] == seen[-1][1] and len(r.metrics) == 2
+    assert r.eps_m == pytest.approx(2 * 1.8 * 6 ** 0.5 / 30)
+    assert r.positions.shape[0] == 2 and r.positions.shape[2:] == (6, 2)
+    assert r.box_seen.shape == (2, 6, 1) and r.box_seen.any()
