@@ -42,6 +42,18 @@ def _param(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"--param {name}: {value!r} is not a number") from None
 
 
+def _vehicle(text: str) -> int | str:
+    if text == "all":
+        return text
+    try:
+        i = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--vehicle wants a 0-based index or 'all', got {text!r}") from None
+    if i < 0:
+        raise argparse.ArgumentTypeError(f"--vehicle index must be >= 0, got {i}")
+    return i
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sitl", description="Virtual PX4-like vehicles over MAVLink 2 "
                                 "(and a virtual OptiTrack) for MAVSDK, QGroundControl and MAVProxy.")
@@ -54,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vehicle i sends MAVLink to 127.0.0.1:BASE+i (default 14540, as PX4 SITL)")
     p.add_argument("--bind-port-base", type=int, default=0,
                    help="vehicle i's own socket binds BASE+i (default: any free port; PX4 uses 14580+i)")
+    p.add_argument("--gcs-port", type=int, default=None,
+                   help="also send every vehicle's MAVLink to 127.0.0.1:PORT (PX4 SITL's GCS link: 14550, "
+                        "where QGroundControl listens; it tells vehicles apart by system id)")
     p.add_argument("--control-port", type=int, default=0, help="fault-injection UDP port (default: any free)")
     p.add_argument("--physics-hz", type=float, default=100.0, help="fixed physics rate [Hz] (default 100)")
     g = p.add_argument_group("dynamics (defaults for every vehicle; a vehicles file overrides per vehicle)")
@@ -82,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
 def build_fault_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sitl fault", description="Inject a fault into a running sitl.")
     p.add_argument("--control-port", type=int, required=True, help="control_port from sitl's ready line")
-    p.add_argument("--vehicle", default="all", help="0-based vehicle index, or 'all' (default)")
+    p.add_argument("--vehicle", type=_vehicle, default="all", help="0-based vehicle index, or 'all' (default)")
     p.add_argument("kind", choices=KINDS)
     p.add_argument("--duration-s", type=float, default=None, help="clear the fault after this long [s]")
     p.add_argument("--delay-s", type=float, default=None, help="delay_link: one-way delay [s]")
@@ -92,7 +107,7 @@ def build_fault_parser() -> argparse.ArgumentParser:
 
 def _fault_main(argv: list[str]) -> int:
     args = build_fault_parser().parse_args(argv)
-    vehicle = args.vehicle if args.vehicle == "all" else int(args.vehicle)
+    vehicle = args.vehicle
     kw = {k: v for k, v in (("duration_s", args.duration_s), ("delay_s", args.delay_s), ("mode", args.mode))
           if v is not None}
     try:
@@ -152,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
                            args.natnet_rate_hz) if args.natnet else None
     world = World(layout, WorldOptions(base_port=args.base_port, physics_hz=args.physics_hz,
                                        control_port=args.control_port, natnet=natnet,
-                                       bind_port_base=args.bind_port_base))
+                                       bind_port_base=args.bind_port_base, gcs_port=args.gcs_port))
     try:
         asyncio.run(_serve(world))
     except OSError as e:

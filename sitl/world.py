@@ -46,6 +46,7 @@ class WorldOptions:
     control_port: int = 0          # 0: any free port (printed in the ready line)
     natnet: NatNetOptions | None = None
     bind_port_base: int = 0        # local port of vehicle i's socket: bind_port_base+i (0: any)
+    gcs_port: int | None = None    # every vehicle also sends to 127.0.0.1:gcs_port (QGroundControl)
 
 
 class _Writer:
@@ -61,10 +62,10 @@ class _Writer:
 class MavlinkEndpoint(asyncio.DatagramProtocol):
     """One vehicle's UDP socket, with its fault switches (drop, delay, freeze, kill)."""
 
-    def __init__(self, world: "World", index: int, target: tuple[str, int]) -> None:
+    def __init__(self, world: "World", index: int, targets: tuple[tuple[str, int], ...]) -> None:
         self.world = world
         self.index = index
-        self.target = target
+        self.targets = targets
         self.peers: dict[tuple[str, int], float] = {}
         self.transport: asyncio.DatagramTransport | None = None
         self.mav = mavlink2.MAVLink(_Writer(self), srcSystem=index + 1, srcComponent=1)
@@ -98,7 +99,7 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         if self.transport is None or self.faults.killed:
             return
         now = time.monotonic()
-        dests = {self.target}
+        dests = set(self.targets)
         for addr, seen in list(self.peers.items()):
             if now - seen > PEER_TTL_S:
                 del self.peers[addr]
@@ -169,8 +170,10 @@ class World:
         self.loop = asyncio.get_running_loop()
         now = time.monotonic()
         for cfg in self.layout.vehicles:
-            target = ("127.0.0.1", self.options.base_port + cfg.index)
-            ep = MavlinkEndpoint(self, cfg.index, target)
+            targets = [("127.0.0.1", self.options.base_port + cfg.index)]
+            if self.options.gcs_port:
+                targets.append(("127.0.0.1", self.options.gcs_port))
+            ep = MavlinkEndpoint(self, cfg.index, tuple(targets))
             local = self.options.bind_port_base + cfg.index if self.options.bind_port_base else 0
             await self.loop.create_datagram_endpoint(lambda ep=ep: ep, local_addr=("127.0.0.1", local))
             self.endpoints.append(ep)
@@ -228,6 +231,7 @@ class World:
             "natnet": self.natnet.info() if self.natnet else None,
             "control_port": self.control_port,
             "physics_hz": self.options.physics_hz,
+            "gcs_port": self.options.gcs_port,
         }
 
     def endpoint_table(self) -> str:
@@ -241,6 +245,8 @@ class World:
                   (f" delay {d.delay_s:g}s" if d.delay_s else "")
             lines.append(f"{v.config.index:>7} {v.sysid:>5}  udpin://127.0.0.1:{port:<11} {start:<28} "
                          f"{v.config.body_name:<12} {dyn}")
+        if self.options.gcs_port:
+            lines.append(f"GCS link: every vehicle also sends to 127.0.0.1:{self.options.gcs_port} (QGroundControl)")
         lines.append("MAVSDK: await mavsdk.add_any_connection('udpin://127.0.0.1:PORT'); "
                      "MAVProxy: mavproxy.py --master=udpin:127.0.0.1:PORT; QGroundControl: add a UDP link on PORT")
         if self.natnet:
