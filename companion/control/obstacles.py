@@ -135,6 +135,12 @@ class AvoidanceResult:
     eta: np.ndarray  # algorithm 2's repulsion (2, *b) [m/s], world frame
 
 
+def _unit_frames(shape):
+    f = np.zeros(shape)
+    f[0] = 1.0
+    return f
+
+
 def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barrier,
           scale_by_signal: bool, repulsion_limit: float, tangential_gain: float,
           want_repulsion: bool) -> AvoidanceResult:
@@ -152,6 +158,12 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
     """
     nbatch = J.ndim
     is_sensed = sensed(rel, kappa)
+    if not is_sensed.any():  # nothing in view anywhere: every entry is deleted, nothing to do
+        z = np.zeros(mode.shape)
+        return AvoidanceResult(mode=np.zeros(mode.shape, np.int8), frame=_unit_frames(frame.shape),
+                               barrier=z, in_box=np.zeros(mode.shape, bool),
+                               barrier_sum=np.zeros(J.shape), avoiding=np.zeros(J.shape, bool),
+                               eta=np.zeros((2,) + J.shape))
     is_new = is_sensed & (mode == 0)
     if is_new.any():
         frame = np.where(is_new, detection_frame(rel, g_prev, gvalid_prev), frame)
