@@ -88,3 +88,42 @@ def test_mavsdk_flies_a_square_on_three_vehicles_at_once(sitl_factory):
         want = [(n0 + 1, e0), (n0 + 1, e0 + 1), (n0, e0 + 1), (n0, e0)]
         for (n, e), (wn, we) in zip(corners, want):
             assert (n, e) == pytest.approx((wn, we), abs=0.2)
+
+
+async def vision_only_flow(port):
+    from mavsdk.asyncio.plugins.action import ActionError
+    from mavsdk.asyncio.plugins.mocap import (AngleBody, Covariance, MocapAsync, PositionBody,
+                                              VisionPositionEstimate)
+
+    cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+    async with Mavsdk(cfg) as mav:
+        await mav.add_any_connection(f"udpin://127.0.0.1:{port}")
+        drone = await mav.first_autopilot(timeout_s=10)
+        act, tel, mocap = ActionAsync(drone), TelemetryAsync(drone), MocapAsync(drone)
+        # no vision yet: no local position, and PX4 refuses to arm
+        health = await first(tel.subscribe_health(), lambda h: True, 5)
+        assert not health.is_local_position_ok
+        with pytest.raises(ActionError):
+            await act.arm()
+        # the mocap says (north 0.4, east -0.2) in the world-aligned FRD frame: the estimate follows it
+        async def feed(seconds):
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                await mocap.set_vision_position_estimate(VisionPositionEstimate(
+                    0, PositionBody(0.4, -0.2, 0.0), AngleBody(0.0, 0.0, 0.0), Covariance([float("nan")])))
+                await asyncio.sleep(0.02)
+        feeder = asyncio.create_task(feed(4.0))
+        try:
+            assert await first(tel.subscribe_health(), lambda h: h.is_local_position_ok, 5)
+            pv = await first(tel.subscribe_position_velocity_ned(), lambda pv: True, 5)
+            assert (pv.position.north_m, pv.position.east_m) == pytest.approx((0.4, -0.2), abs=1e-3)
+            await act.arm()
+            assert await first(tel.subscribe_armed(), lambda a: a, 5)
+            await act.disarm()
+        finally:
+            feeder.cancel()
+
+
+def test_vision_only_vehicle_needs_mocap_from_mavsdk_before_it_arms(sitl_factory):
+    with sitl_factory(1, "--position-source", "vision") as s:
+        asyncio.run(asyncio.wait_for(vision_only_flow(s.port(0)), 40))
