@@ -74,7 +74,9 @@ class Flight:
     machine_cpu: tuple[float, float, float] | None = None  # (cpu_s start, cpu_s end, wall s)
     profiles: dict[str, list[str]] = field(default_factory=dict)
     launch_to_start_s: float | None = None
-    all_offboard_s: float | None = None
+    all_offboard_s: float | None = None  # mission time when every agent flew offboard (None: never)
+    reached_offboard: int = 0
+    agent_errors: list[str] = field(default_factory=list)  # most common ERROR lines of the agents
 
 
 def _wall_from_monotonic(mono: float) -> float:
@@ -109,14 +111,15 @@ async def _profile(ctx, flight: Flight, seconds: float, settle_s: float) -> None
     if not Path(spy).exists():
         flight.profiles["note"] = ["py-spy not installed: no profile"]
         return
-    deadline = time.monotonic() + 120.0
+    deadline = time.monotonic() + 20.0  # a swarm that never gets there is profiled while it struggles
     while time.monotonic() < deadline:
         states = ctx.observer.latest()
         if len(states) == len(ctx.plans) and all(s.phase == "offboard" for s in states.values()):
             break
         await asyncio.sleep(0.2)
     await asyncio.sleep(settle_s)
-    targets = {f"agent-{ctx.plans[0].agent_id}": ctx.agents[ctx.plans[0].index].pid, "sitl": ctx.sitl.pid}
+    alive = [p for p in ctx.plans if ctx.agents[p.index].alive] or ctx.plans[:1]
+    targets = {f"agent-{alive[0].agent_id}": ctx.agents[alive[0].index].pid, "sitl": ctx.sitl.pid}
     out_dir = Path(tempfile.mkdtemp(prefix="bench-pyspy-"))
     procs = {}
     for name, pid in targets.items():
@@ -218,13 +221,29 @@ def fly(repo: Path, agents: int, window_s: float, *, profile_s: float = 0.0, log
             aid = int(rows[0]["agent"])
             flight.ticks[aid] = rows
             flight.events[aid] = read_event_times(path)
-    flight.ok = bool(flight.ticks) and flight.machine_cpu is not None
+    flight.reached_offboard = sum(1 for hist in res.phases.values() if any(ph == "offboard" for _, ph in hist))
+    flight.agent_errors = common_errors(res.logs)
+    flight.ok = bool(flight.ticks) and flight.machine_cpu is not None and flight.all_offboard_s is not None
     if not flight.ok:
-        reached = sum(1 for hist in res.phases.values() if any(ph == "offboard" for _, ph in hist))
-        flight.error = (f"{reached} of {agents} agents reached offboard before the mission timeout "
-                        f"({opts.timeout_s:.0f} s after start); exit {res.exit_code}"
-                        + (f", {res.error}" if res.error else ""))
+        flight.error = (f"{flight.reached_offboard} of {agents} agents reached offboard"
+                        + (" but never all at once" if flight.all_offboard_s is None else "")
+                        + f"; exit {res.exit_code}" + (f", {res.error}" if res.error else "")
+                        + (f"; agents' errors: {' | '.join(flight.agent_errors)}" if flight.agent_errors else ""))
     return flight
+
+
+def common_errors(logs: dict[str, Path], top: int = 3) -> list[str]:
+    """The most frequent ERROR / CRITICAL lines in the agents' logs, with their counts."""
+    seen: Counter = Counter()
+    for name, path in logs.items():
+        if not name.startswith("agent") or not Path(path).exists():
+            continue
+        for line in Path(path).read_text(errors="replace").splitlines():
+            for level in (" ERROR ", " CRITICAL "):
+                if level in line:
+                    text = line.split(level, 1)[1].split(": ", 1)[-1]
+                    seen[text[:110]] += 1
+    return [f"{n}x {text}" for text, n in seen.most_common(top)]
 
 
 def read_event_times(path: Path) -> list[tuple[float, str]]:
@@ -328,8 +347,10 @@ def run(ctx) -> BenchmarkResult:
                     "late_tick": f"interval > {LATE_FACTOR} periods", "scale_sizes": list(sizes)}
     ctx.say(f"  SITL flight with {n_main} agents, {window:.0f} s window")
     main = fly(ctx.repo, n_main, window, profile_s=0.0 if ctx.quick else 5.0, log=ctx.say)
-    if not main.ok:
+    if not main.ticks or main.machine_cpu is None:
         raise NotReady(f"the {n_main}-agent SITL flight did not produce records: {main.error}")
+    if not main.ok:
+        result.notes.append(f"{n_main}-agent flight incomplete: {main.error}")
     key = f"flight.agents{n_main}"
     a = tick_arrays(main)
     if a["pose_age_s"].size == 0:
@@ -373,9 +394,16 @@ def run(ctx) -> BenchmarkResult:
     largest = 0
     for n in sizes:
         ctx.say(f"  scale: {n} agents")
-        fl = fly(ctx.repo, n, window, profile_s=5.0 if n == sizes[-1] else 0.0, log=ctx.say)
+        fl = fly(ctx.repo, n, window, profile_s=5.0 if n >= 16 else 0.0, log=ctx.say)
+        for name, lines in fl.profiles.items():
+            result.profile.append(f"== py-spy, {name}, {n}-agent flight ==")
+            result.profile.extend(lines)
         if not fl.ok:
-            result.notes.append(f"scale {n} agents: {fl.error}")
+            result.notes.append(f"scale {n} agents: FAILED: {fl.error}")
+            result.add(f"flight.scale.agents{n}.reached_offboard", "agents", [fl.reached_offboard])
+            skipped = [m for m in sizes if m > n]
+            if skipped:
+                result.notes.append(f"scale {skipped} agents: not tried, {n} already failed")
             break
         late, over, nt = missed_fraction(fl)
         result.add(f"flight.scale.agents{n}.missed_deadlines", "%", [100.0 * late], f"{nt} ticks")
@@ -396,9 +424,6 @@ def run(ctx) -> BenchmarkResult:
                        [(sum(cpu) + sitl_cpu) / cores], "agents + SITL world, share of all cores")
         if late < MISSED_LIMIT:
             largest = max(largest, n)
-        for name, lines in fl.profiles.items():
-            result.profile.append(f"== py-spy, {name}, {n}-agent flight ==")
-            result.profile.extend(lines)
     if sizes:
         result.add("flight.scale.largest_swarm", "agents", [float(largest)],
                    f"largest of {list(sizes)} with < {100 * MISSED_LIMIT:g} % late ticks")
