@@ -20,14 +20,13 @@ def ls_moments(rows: np.ndarray, weight: np.ndarray, nbatch: int) -> np.ndarray:
     dx, dy, db = rows[0], rows[1], rows[2]
     wx = dx * weight
     wy = dy * weight
-    shape = np.broadcast_shapes(wx.shape, dx.shape)[1:]
-    out = np.empty((5,) + shape)
-    out[0] = sum_items(wx * dx, nbatch)
-    out[1] = sum_items(wx * dy, nbatch)
-    out[2] = sum_items(wy * dy, nbatch)
-    out[3] = sum_items(wx * db, nbatch)
-    out[4] = sum_items(wy * db, nbatch)
-    return out
+    prod = np.empty((5,) + np.broadcast_shapes(wx.shape, dx.shape))
+    np.multiply(wx, dx, out=prod[0])
+    np.multiply(wx, dy, out=prod[1])
+    np.multiply(wy, dy, out=prod[2])
+    np.multiply(wx, db, out=prod[3])
+    np.multiply(wy, db, out=prod[4])
+    return sum_items(prod, nbatch)
 
 
 def solve_moments(S: np.ndarray, degeneracy_tol: float):
