@@ -67,8 +67,9 @@ DEFAULT_RATES_HZ: dict[int, float] = {
 }
 
 
-def _q_from_yaw(yaw: float) -> list[float]:
-    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+def _q_from_yaw(yaw: float, roll: float = 0.0, pitch: float = 0.0) -> list[float]:
+    q = frames.euler_zyx_to_quat(roll, pitch, yaw)
+    return [q.w, q.x, q.y, q.z]
 
 
 def _heartbeat(v: "Vehicle", now: float):
@@ -126,11 +127,12 @@ def _global_position_int(v: "Vehicle", now: float):
 
 
 def _attitude(v: "Vehicle", now: float):
-    return M.MAVLink_attitude_message(v.time_boot_ms(now), 0.0, 0.0, v.yaw_ned, 0.0, 0.0, 0.0)
+    return M.MAVLink_attitude_message(v.time_boot_ms(now), v.roll, v.pitch, v.yaw_ned, 0.0, 0.0, 0.0)
 
 
 def _attitude_quaternion(v: "Vehicle", now: float):
-    return M.MAVLink_attitude_quaternion_message(v.time_boot_ms(now), *_q_from_yaw(v.yaw_ned), 0.0, 0.0, 0.0,
+    return M.MAVLink_attitude_quaternion_message(v.time_boot_ms(now), *_q_from_yaw(v.yaw_ned, v.roll, v.pitch),
+                                                 0.0, 0.0, 0.0,
                                                  [0.0, 0.0, 0.0, 0.0])
 
 
@@ -182,7 +184,7 @@ def _odometry(v: "Vehicle", now: float):
     v_body = [c * vel[0] + s * vel[1], -s * vel[0] + c * vel[1], float(vel[2])]
     nan21 = [math.nan] + [0.0] * 20
     return M.MAVLink_odometry_message(int((now - v.boot_time) * 1e6), M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD,
-                                      *map(float, p), _q_from_yaw(v.yaw_ned), *v_body, 0.0, 0.0, 0.0,
+                                      *map(float, p), _q_from_yaw(v.yaw_ned, v.roll, v.pitch), *v_body, 0.0, 0.0, 0.0,
                                       nan21, nan21, 0, M.MAV_ESTIMATOR_TYPE_NAIVE, 100)
 
 

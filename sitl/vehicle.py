@@ -109,6 +109,8 @@ class Vehicle:
         self.rtl_phase_land = False
         self.setpoint: OffboardSetpoint | None = None
         self.yaw_ned = 0.0
+        self.roll = 0.0   # [rad], from the acceleration (reported only)
+        self.pitch = 0.0
         self.yaw_target: float | None = None
         self.v_cmd = np.zeros(3)
         self.speed_override: float | None = None
@@ -568,9 +570,11 @@ class Vehicle:
             v_sp = self.v_cmd.copy()
         else:
             v_sp = self._apply_limits(v_req, dt)
+        v_before = self.dyn.velocity.copy()
         self._physics(dt, v_sp, now, lifting)
         self._auto_disarm(now)
         self._track_yaw(dt)
+        self._update_tilt((self.dyn.velocity - v_before) / dt, dt)
 
     def _update_nav_state(self, now: float) -> None:
         """PX4 Failsafe::checkModeFallback: the user's mode unless it cannot run now."""
@@ -709,6 +713,18 @@ class Vehicle:
             self._disarm(now, "auto disarm on land" if took_off else "auto preflight disarming")
             if self.user_mode in (NavState.LAND, NavState.RTL, NavState.TAKEOFF):
                 self.user_mode = NavState.LOITER   # PX4 resets the mode to hold after landing
+
+    def _update_tilt(self, accel_world: np.ndarray, dt: float) -> None:
+        """Roll and pitch a multicopter needs for its horizontal acceleration (reported only)."""
+        if self.on_ground:
+            self.roll = self.pitch = 0.0
+            return
+        a_ned = frames.world_velocity_to_ned(accel_world)
+        c, s = math.cos(self.yaw_ned), math.sin(self.yaw_ned)
+        a_fwd, a_right = c * a_ned[0] + s * a_ned[1], -s * a_ned[0] + c * a_ned[1]
+        k = 1.0 - math.exp(-dt / 0.1)   # the attitude loop is not instantaneous either
+        self.pitch += k * (-math.atan2(a_fwd, GRAVITY) - self.pitch)
+        self.roll += k * (math.atan2(a_right, GRAVITY) - self.roll)
 
     def _track_yaw(self, dt: float) -> None:
         if self.yaw_target is None or not self.armed or self.on_ground:

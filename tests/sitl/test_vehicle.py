@@ -231,3 +231,14 @@ def test_disarm_in_air_is_refused_unless_forced():
     assert s.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == M.MAV_RESULT_ACCEPTED
     s.run(1.0)
     assert s.v.on_ground   # a disarmed multicopter falls
+
+
+def test_attitude_tilts_nose_down_when_accelerating_north():
+    s = Sim(params={"MIS_TAKEOFF_ALT": 1.0})
+    s.take_off()
+    s.velocity_setpoint(0, 0, 0)
+    s.cmd(M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    s.run(0.3, each=stream(2.0, 0, 0))
+    assert s.v.pitch < math.radians(-10) and abs(s.v.roll) < 1e-6
+    s.run(3.0, each=stream(2.0, 0, 0))
+    assert abs(s.v.pitch) < math.radians(1)   # steady speed: level again
