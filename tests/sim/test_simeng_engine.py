@@ -44,3 +44,26 @@ def test_simulate_reports_progress_and_eps():
     assert r.eps_m == pytest.approx(2 * 1.8 * 6 ** 0.5 / 30)
     assert r.positions.shape[0] == 2 and r.positions.shape[2:] == (6, 2)
     assert r.box_seen.shape == (2, 6, 1) and r.box_seen.any()
+
+
+def test_perturbations_stay_within_the_half_width_and_differ_per_trial():
+    sc = load_scenario(SC.format("paper-test3"))
+    st = setup_from_scenario(sc, trials=50, seed=9)
+    p = sc.sim.perturbation
+    assert np.all(np.abs(st.starts - sc.start_positions()[None]) <= p)
+    assert np.all(np.abs(st.targets - np.asarray(sc.signal.target)[None]) <= p)
+    assert np.all(np.abs(st.obstacles - sc.obstacle_positions()[None]) <= p)
+    assert len({tuple(np.round(t, 9)) for t in st.targets}) == 50
+    again = setup_from_scenario(sc, trials=50, seed=9)
+    assert np.array_equal(again.starts, st.starts)  # the seed reproduces the draw
+
+
+def test_measurement_noise_is_applied_and_stays_finite():
+    sc = load_scenario(SC.format("paper-test1"))
+    st = setup_from_scenario(sc, trials=3, seed=4)
+    st.steps = 200
+    clean = run(st, scenario=sc)
+    noisy_signal = dataclasses.replace(st.signal, noise_std=0.5)
+    noisy = run(dataclasses.replace(st, signal=noisy_signal), scenario=sc)
+    assert np.all(np.isfinite(noisy.positions))
+    assert np.max(np.abs(noisy.positions - clean.positions)) > 1e-3
