@@ -168,6 +168,8 @@ class Mesh:
         """
         import zenoh
 
+        if self._session is not None:  # already open (e.g. `with Mesh(cfg).open() as mesh`)
+            return self
         if loop is None:
             try:
                 loop = asyncio.get_running_loop()
@@ -192,7 +194,10 @@ class Mesh:
         self._entities.append(
             s.liveliness().declare_subscriber(alive_key(cfg.swarm, "*"), self._on_alive, history=True)
         )
-        self._command_publisher = s.declare_publisher(command_key(cfg.swarm))
+        # commands are rare and must not be dropped by a full local queue
+        self._command_publisher = s.declare_publisher(
+            command_key(cfg.swarm), congestion_control=zenoh.CongestionControl.BLOCK
+        )
         if not cfg.observer:
             self._publisher = s.declare_publisher(state_key(cfg.swarm, cfg.agent_id))
             self._token = s.liveliness().declare_token(alive_key(cfg.swarm, cfg.agent_id))

@@ -204,7 +204,7 @@ def test_hostile_messages_counted_and_dropped_while_good_ones_flow():
         injections += [
             (state_key(SWARM, 3), json.dumps(good, separators=(",", ":")).replace('"J":0.5,', '"J":NaN,').encode(), m.NOT_FINITE),
             (state_key(SWARM, 3), b"\x00\xffnot json", m.NOT_JSON),
-            (state_key(SWARM, 3), b"{" + b" " * 100_000 + b"}", m.TOO_LARGE),
+            (state_key(SWARM, 3), b"{" + b" " * 4096 + b"}", m.TOO_LARGE),
             # agent 3 speaking for agent 2, on its own key and on agent 2's
             (state_key(SWARM, 3), json.dumps(dict(good, id=2)).encode(), m.ID_MISMATCH),
             (state_key(SWARM, 2), json.dumps(dict(good, id=3, seq=10**9)).encode(), m.ID_MISMATCH),
