@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 import sys
 import time
 from dataclasses import dataclass
@@ -277,7 +276,8 @@ class World:
             if f.killed or f.mocap == "absent":
                 continue
             p = frames.world_to_motive(v.dyn.measured_position())
-            q_world = frames.Quaternion(math.cos(-v.yaw_ned / 2), 0.0, 0.0, math.sin(-v.yaw_ned / 2))
+            # FRD body in NED (roll, pitch, yaw) -> FLU body in world -> Motive
+            q_world = frames.ned_quat_to_world(frames.euler_zyx_to_quat(v.roll, v.pitch, v.yaw_ned))
             q = frames.world_quat_to_motive(q_world)
             out.append(RigidBodySample(v.config.index + 1, tuple(float(c) for c in p), (q.x, q.y, q.z, q.w),
                                        tracked=f.mocap is None))
