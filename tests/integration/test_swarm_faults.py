@@ -1,0 +1,145 @@
+"""Faults in flight, thesis test 1 with six agents (agent 1 posed by the virtual OptiTrack):
+
+- agent 6's process is SIGKILLed mid-flight;
+- agent 5's control loop is frozen (SIGUSR1 with COMPANION_FAULT_INJECTION=1: the agent blocks
+  its own event loop for FREEZE_S seconds, while MAVSDK keeps re-sending its last setpoint);
+- agent 1's mocap body stops (SITL fault stop_mocap: tracking-valid bit cleared).
+
+One flight, each promise its own test. What the vehicles do is read from the SITL world's own
+state (its control port), not from what the agents say about themselves.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import signal
+import time
+
+import pytest
+
+from .conftest import SCENARIOS, failure_context, report, require_stack
+
+FREEZE_S = 4.0             # how long agent 5's event loop is blocked
+FROZEN_STOP_WITHIN_S = 0.6  # at rest within this [s]: watchdog 0.25 s + detection + MAVLink
+REST_MPS = 0.05             # "at rest": horizontal speed below this [m/s]
+MOVING_MPS = 0.3            # the frozen vehicle must have been moving before (else vacuous)
+HOLD_WITHIN_S = 1.2         # a vehicle whose pose went stale is held within this [s]
+LAND_AFTER_S = (2.0, 6.0)   # ...and starts landing this long after its pose stopped [s]
+
+
+def _speed(v) -> float:
+    return math.hypot(v["velocity"][0], v["velocity"][1])
+
+
+async def _sample(ctx, vehicle: int, seconds: float, into: list) -> None:
+    """SITL truth for one vehicle at ~20 Hz: (time since call [s], speed [m/s], status)."""
+    from sitl.faults import query_status
+
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        try:
+            st = await asyncio.to_thread(query_status, int(ctx.ready["control_port"]), timeout_s=0.5)
+            v = st["vehicles"][vehicle]
+            into.append((time.monotonic() - t0, _speed(v), v))
+        except Exception as exc:  # keep sampling; the test judges the samples it has
+            into.append((time.monotonic() - t0, math.nan, {"error": repr(exc)}))
+        await asyncio.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def fault_flight(tmp_path_factory):
+    require_stack()
+    from sitl.faults import send_fault
+
+    from companion.swarm.cli import run_swarm
+    from companion.swarm.launcher import SwarmOptions, TimedAction
+
+    frozen: list = []
+    mocap_stopped: list = []
+    marks: dict[str, float] = {}
+
+    async def freeze_agent5(ctx):
+        before: list = []
+        await _sample(ctx, 4, 0.3, before)
+        marks["freeze_speed_before"] = max(s for _, s, _ in before)
+        os.kill(ctx.agents[4].pid, signal.SIGUSR1)
+        marks["freeze_at"] = ctx.mission_time()
+        await _sample(ctx, 4, FREEZE_S - 0.5, frozen)
+
+    def kill_agent6(ctx):
+        marks["kill_at"] = ctx.mission_time()
+        ctx.agents[5].signal_group(signal.SIGKILL)
+
+    async def stop_mocap_agent1(ctx):
+        await asyncio.to_thread(send_fault, int(ctx.ready["control_port"]), 0, "stop_mocap")
+        marks["mocap_stop_at"] = ctx.mission_time()
+        await _sample(ctx, 0, 12.0, mocap_stopped)
+
+    result = run_swarm(SwarmOptions(
+        scenario_path=SCENARIOS / "paper-test1.yaml", mocap_agents=1, timeout_s=70.0,
+        run_dir=tmp_path_factory.mktemp("faults"), stop_when_located=True,
+        agent_env={4: {"COMPANION_FAULT_INJECTION": "1", "COMPANION_FREEZE_S": str(FREEZE_S)}},
+        actions=[
+            TimedAction(0.8, freeze_agent5, "freeze agent 5's control loop", after="offboard"),
+            TimedAction(1.0, kill_agent6, "SIGKILL agent 6", after="offboard"),
+            TimedAction(1.2, stop_mocap_agent1, "stop agent 1's mocap body", after="offboard"),
+        ],
+    ))
+    return result, marks, frozen, mocap_stopped
+
+
+def test_the_others_still_locate_the_target_after_a_kill_a_freeze_and_a_lost_pose(fault_flight):
+    result, marks, _, _ = fault_flight
+    ctx = failure_context(result)
+    assert {"kill_at", "freeze_at", "mocap_stop_at"} <= set(marks), (marks, ctx)
+    assert result.located and not result.collision, ctx
+    assert result.agent_exit_codes[6] == -signal.SIGKILL, ctx
+    assert not result.members[5] and not result.members[0], (result.members, ctx)  # 6 and 1 are out
+    assert all(result.agent_exit_codes[a] == 0 for a in (2, 3, 4)), ctx
+    report("faults", start_to_located_s=result.wall_start_to_located_s,
+           agents_counted=int(result.members.sum()),
+           final_centroid_error_m=result.metrics.final_centroid_error_m)
+
+
+def test_a_frozen_control_loop_stops_its_vehicle(fault_flight):
+    """The agent's watchdog thread commands zero velocity within a few periods, then (the
+    stall lasting) lands the vehicle; until that landing the vehicle must not move."""
+    result, marks, frozen, _ = fault_flight
+    ctx = failure_context(result)
+    assert marks.get("freeze_speed_before", 0.0) >= MOVING_MPS, (marks, ctx)  # else proves nothing
+    assert len(frozen) > 20, frozen
+    at_rest = [t for t, s, _ in frozen if s < REST_MPS]
+    assert at_rest, frozen
+    stopped_after = at_rest[0]
+    landing = [t for t, _, v in frozen if v.get("mode") == "LAND"]
+    land_at = landing[0] if landing else math.inf
+    held = [(t, s) for t, s, _ in frozen if FROZEN_STOP_WITHIN_S <= t < land_at]
+    report("frozen-loop", stopped_within_s=stopped_after,
+           max_speed_while_held_mps=max(s for _, s in held), land_after_s=land_at)
+    assert stopped_after <= FROZEN_STOP_WITHIN_S, frozen[:15]
+    assert len(held) > 20 and all(s < REST_MPS for _, s in held), held  # stays stopped
+    log = result.logs["agent-5"].read_text()
+    assert "stalled" in log, log[-3000:]
+
+
+def test_an_agent_that_loses_its_mocap_pose_holds_then_lands(fault_flight):
+    result, marks, _, samples = fault_flight
+    ctx = failure_context(result)
+    assert samples, ctx
+    held = [t for t, s, v in samples if s < REST_MPS]
+    assert held and held[0] <= HOLD_WITHIN_S, samples[:30]
+    phases = result.phases[1]
+    stop_t = marks["mocap_stop_at"]
+    landing = [t for t, p in phases if p == "landing" and t is not None and t >= stop_t]
+    assert landing, phases
+    land_delay = landing[0] - stop_t
+    report("mocap-stop", held_within_s=held[0], landing_after_s=land_delay)
+    assert LAND_AFTER_S[0] <= land_delay <= LAND_AFTER_S[1], (land_delay, phases)
+    # held in between: no horizontal motion from the hold until the landing began
+    between = [s for t, s, _ in samples if HOLD_WITHIN_S <= t <= land_delay - 0.2]
+    assert between and max(between) < REST_MPS, samples
+    assert "landed and disarmed" in result.logs["agent-1"].read_text(), ctx
+    assert any(v.get("on_ground") for t, _, v in samples if t > land_delay), samples[-5:]  # touched down
+    assert result.agent_exit_codes[1] == 1  # a failsafe landing is not a clean exit
