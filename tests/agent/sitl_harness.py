@@ -72,7 +72,7 @@ class Output:
 class SoloFlight:
     def __init__(self, tmp: Path, *, on_sigterm: str = "land", extra_env: dict[str, str] | None = None,
                  pose: str = "autopilot", members: tuple[int, ...] = (1,), scenario: str = SOLO_SCENARIO,
-                 failsafe: str = "") -> None:
+                 failsafe: str = "", barrier_timeout_s: float = 20) -> None:
         from companion.swarm.ports import PortAllocator
 
         self.tmp = tmp
@@ -84,7 +84,9 @@ class SoloFlight:
         alloc.release()
         self.procs: list[subprocess.Popen] = []
         argv = [sys.executable, "-m", "sitl.cli", "--vehicles", "1", "--base-port", str(self.mavlink_port),
-                "--control-port", str(self.control_port)]
+                "--control-port", str(self.control_port),
+                # quicker climb, landing and disarm than PX4's defaults: the suite's time budget
+                "--param", "MPC_TKO_SPEED=3", "--param", "MPC_LAND_SPEED=2", "--param", "COM_DISARM_LAND=0.3"]
         if pose == "mocap":
             argv += ["--natnet", "--natnet-unicast", "--natnet-command-port", str(natnet_cmd),
                      "--natnet-data-port", str(natnet_data)]
@@ -110,9 +112,9 @@ scenario: solo.yaml
 autopilot: {{url: "udpin://127.0.0.1:{self.mavlink_port}", system_id: 1}}
 pose: {pose_yaml}
 mesh: {{listen: ["tcp/127.0.0.1:{self.zenoh_port}"], lease_s: 2.0}}
-flight: {{altitude_m: 1.0}}
-failsafe: {{on_sigterm: {on_sigterm}, pose_stale_land_s: 3.0{failsafe}}}
-start: {{wait_for_command: true, barrier_timeout_s: 20, connect_timeout_s: 20, takeoff_timeout_s: 20}}
+flight: {{altitude_m: 0.6}}
+failsafe: {{on_sigterm: {on_sigterm}, pose_stale_land_s: 2.0{failsafe}}}
+start: {{wait_for_command: true, barrier_timeout_s: {barrier_timeout_s}, connect_timeout_s: 20, takeoff_timeout_s: 20}}
 records: {{directory: records}}
 """)
         env = dict(os.environ, COMPANION_FAULT_INJECTION="1", PYTHONUNBUFFERED="1", **(extra_env or {}))

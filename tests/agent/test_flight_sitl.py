@@ -45,7 +45,7 @@ def _fly_until_moving(f: SoloFlight, min_speed: float = 0.3) -> None:
 def test_arms_takes_off_flies_offboard_and_lands_on_mission_land(flight):
     f = flight()
     _fly_until_moving(f)
-    time.sleep(1.5)  # fly on a little, so the record has a leg to check
+    time.sleep(1.0)  # fly on a little, so the record has a leg to check
     f.command("land")
     f.out.wait_for("landing (land command)", 5)
     f.out.wait_for("landed and disarmed", 20)
@@ -105,9 +105,9 @@ class NotifySocket:
 
 
 def test_frozen_event_loop_vehicle_stops_within_a_few_periods(flight, tmp_path):
-    """SIGUSR1 blocks the agent's event loop for 5 s (fault-injection hook); MAVSDK would keep
+    """SIGUSR1 blocks the agent's event loop for 3.5 s (fault-injection hook); MAVSDK would keep
     re-sending the last velocity. The watchdog thread must zero it (we time the vehicle), then,
-    the loop still stuck after 3 s (failsafe.pose_stale_land_s), land it from its own thread.
+    the loop still stuck after 2 s (failsafe.pose_stale_land_s), land it from its own thread.
     Under systemd the keep-alive WATCHDOG=1 must stop for as long as the loop is stuck."""
     notify = NotifySocket(tmp_path / "notify.sock")
     try:
@@ -117,7 +117,7 @@ def test_frozen_event_loop_vehicle_stops_within_a_few_periods(flight, tmp_path):
 
 
 def _frozen_loop(flight, notify):
-    f = flight(extra_env={"COMPANION_FREEZE_S": "5", "NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "400000"})
+    f = flight(extra_env={"COMPANION_FREEZE_S": "3.5", "NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "400000"})
     _fly_until_moving(f)
     assert any(m.startswith("READY=1") for _, m in notify.messages)
     t0 = time.monotonic()
@@ -142,7 +142,7 @@ def _frozen_loop(flight, notify):
         pass
     z1 = f.probe.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=1).z
     assert z1 > z0 + 0.1, f"not descending while the loop is frozen (NED z {z0:.2f} -> {z1:.2f})"
-    assert t_land < 4.5, "the watchdog landed only after the loop woke up"
+    assert t_land < 3.2, "the watchdog landed only after the loop woke up"
     print(f"frozen loop: watchdog LAND {t_land:.2f} s into the freeze")
     f.out.wait_for("failsafe: LAND (control loop stalled)", 10)
     f.out.wait_for("landed and disarmed", 20)
@@ -152,7 +152,7 @@ def _frozen_loop(flight, notify):
     before = [t for t in pings if t < t0]
     assert len(before) >= 5 and max(b - a for a, b in zip(before[-5:], before[-4:])) < 0.35
     gap = min(t for t in pings if t > t0) - max(before)
-    assert gap > 4.5, f"WATCHDOG=1 kept coming while the loop was frozen (gap {gap:.2f} s)"
+    assert gap > 3.2, f"WATCHDOG=1 kept coming while the loop was frozen (gap {gap:.2f} s)"
     assert any(m.startswith("STOPPING=1") for _, m in notify.messages)
 
 
@@ -204,7 +204,7 @@ def test_exception_in_a_task_holds_lands_and_exits_non_zero(flight):
 
 def test_stale_mocap_pose_holds_then_lands(flight):
     """The virtual OptiTrack stops tracking the body: hold (zero velocity) after 0.5 s, land
-    after 3 s of no pose."""
+    after 2 s of no pose (failsafe.pose_stale_land_s of the test config)."""
     from sitl.faults import send_fault
 
     f = flight(pose="mocap")
@@ -223,6 +223,87 @@ def test_stale_mocap_pose_holds_then_lands(flight):
     f.out.wait_for("failsafe: LAND (pose stale too long)", 5)
     t_land = time.monotonic() - t0
     print(f"stale pose: HOLD at {t_hold:.2f} s, vehicle < 0.05 m/s at {stopped:.2f} s, LAND at {t_land:.2f} s")
-    assert 0.4 < t_hold < 1.2 and stopped < 1.8 and 2.9 < t_land < 4.0
+    assert 0.4 < t_hold < 1.2 and stopped < 1.8 and 1.9 < t_land < 3.0
     f.out.wait_for("landed and disarmed", 20)
     assert f.wait_exit(10) == 1
+
+
+DUO_SCENARIO = """
+name: duo-goto
+algorithm: 2
+signal: {kind: quadratic, target: [3.0, 0.0], P: [[1, 0], [0, 1]]}
+obstacles: []
+agents: {count: 2, formation: rotating_circle, radius: 0.5, omega: 0.01, center: [3.0, 0.0],
+         center_gain: 0.5, start: [0.0, 0.0]}
+max_speed: 0.5
+"""
+
+
+class FakePeer:
+    """Agent 2 as the mesh sees it: a real Zenoh peer with a liveliness token, publishing a
+    state at 20 Hz while ``publishing`` is set (the test turns its messages off and on)."""
+
+    def __init__(self, swarm, endpoint):
+        import threading
+
+        from companion.mesh import Mesh, MeshConfig, StateMessage, new_boot_id
+
+        self.mesh = Mesh(MeshConfig(swarm=swarm, agent_id=2, connect=(endpoint,))).open()
+        self.publishing = threading.Event()
+        self.publishing.set()
+        self._stop = threading.Event()
+        boot = new_boot_id()
+
+        def run():
+            seq = 0
+            while not self._stop.wait(0.05):
+                if self.publishing.is_set():
+                    seq += 1
+                    self.mesh.publish_state(StateMessage(
+                        agent_id=2, seq=seq, boot=boot, position=(-0.5, 0.0, 1.25), velocity=(0.0, 0.0, 0.0),
+                        J=12.25, J_q=12.25, shared_signal=12.25, slot=1, phase="offboard"))
+
+        self._thread = threading.Thread(target=run, daemon=True)
+        self._thread.start()
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(1)
+        self.mesh.close()
+
+
+def test_no_neighbours_for_too_long_holds_and_resumes_when_they_return(flight):
+    f = flight(members=(1, 2), scenario=DUO_SCENARIO, failsafe=", neighbours_lost_hold_s: 1.0")
+    peer = FakePeer(f.swarm, f"tcp/127.0.0.1:{f.zenoh_port}")
+    try:
+        f.out.wait_for("start barrier passed: members [1, 2] alive", 20)
+        _fly_until_moving(f, min_speed=0.2)
+        t0 = time.monotonic()
+        peer.publishing.clear()               # still alive, but its states stop coming
+        f.out.wait_for("failsafe: HOLD (no neighbours)", 4)
+        t_hold = time.monotonic() - t0
+        deadline = time.monotonic() + 2
+        while f.vehicle_speed()[1] > 0.05:
+            assert time.monotonic() < deadline, "still moving while holding for neighbours"
+        print(f"no neighbours: HOLD {t_hold:.2f} s after the last state (TTL 1 s + 1 s)")
+        assert 1.7 < t_hold < 3.0
+        peer.publishing.set()
+        f.out.wait_for("failsafe: FLY", 4)
+        deadline = time.monotonic() + 4
+        while f.vehicle_speed()[1] < 0.2:
+            assert time.monotonic() < deadline, "did not resume when the neighbour came back"
+        f.command("land")
+        f.out.wait_for("landed and disarmed", 20)
+        assert f.wait_exit(10) == 0
+    finally:
+        peer.close()
+
+
+def test_start_barrier_times_out_without_arming(flight):
+    f = flight(members=(1, 7), scenario=DUO_SCENARIO, barrier_timeout_s=2)
+    f.out.wait_for("start barrier timed out after 2 s: missing [7]; nothing armed", 20)
+    assert f.wait_exit(10) == 1
+    assert "armed" not in f.out.text().replace("nothing armed", "")
+    f.open_probe()
+    hb = f.probe.recv_match(type="HEARTBEAT", blocking=True, timeout=2)
+    assert hb is not None and not hb.base_mode & 128   # MAV_MODE_FLAG_SAFETY_ARMED
