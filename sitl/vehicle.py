@@ -589,6 +589,9 @@ class Vehicle:
                 nav = {3: NavState.RTL, 4: NavState.LAND, 5: NavState.LOITER}.get(action, NavState.POSCTL)
         if nav not in (NavState.LAND,) and not self.position_valid(now):
             nav = NavState.LAND                    # PX4 DESCEND (shown as AUTO LAND)
+        if nav is not self.nav and nav is not self.user_mode and self.armed:
+            why = "offboard signal lost" if self.user_mode is NavState.OFFBOARD else "no position estimate"
+            self.statustext(M.MAV_SEVERITY_WARNING, f"Failsafe: {why}, {nav.name}")
         self._set_nav(nav, now)
 
     def _velocity_setpoint(self, now: float) -> np.ndarray:

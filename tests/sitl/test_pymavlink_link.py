@@ -101,3 +101,21 @@ def test_offboard_loss_failsafe_falls_to_position_mode(sitl_factory):
         assert left is not None and left[1] == "POSCTL"
         assert 0.4 < left[0] < 1.5            # COM_OF_LOSS_T = 0.5 s (slack for a loaded CI machine)
         m.close()
+
+
+def test_gcs_link_carries_every_vehicle_to_one_port():
+    from sitl_procs import free_udp_block, run_sitl
+
+    base = free_udp_block(3)
+    with run_sitl("--vehicles", "2", "--base-port", str(base), "--gcs-port", str(base + 2)):
+        m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{base + 2}", source_system=255, source_component=190)
+        try:
+            seen = set()
+            end = time.monotonic() + 3.0
+            while time.monotonic() < end and seen != {1, 2}:
+                hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+                if hb:
+                    seen.add(hb.get_srcSystem())
+            assert seen == {1, 2}      # QGroundControl tells them apart by system id
+        finally:
+            m.close()
