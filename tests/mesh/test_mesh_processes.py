@@ -89,7 +89,7 @@ def test_states_across_processes_and_crash_detection(swarm_of_two):
         procs[1] = start_peer("px", 2, p2, connect=[p1])
         obs.close()
     with observer([p1, p2], listen=po) as obs:  # a fresh observer: the old one dropped its links
-        assert wait_for(lambda: 2 in obs.alive() and obs.latest()[2].state.boot != old_boot, timeout=5)
+        assert wait_for(lambda: 2 in obs.latest() and obs.latest()[2].state.boot != old_boot, timeout=5)
         assert obs.latest()[2].state.seq < 100
 
 
