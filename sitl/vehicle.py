@@ -435,10 +435,9 @@ class Vehicle:
         frame = msg.coordinate_frame
         yaw_ned = self.yaw_ned
         if frame in _BODY_FRAMES:
-            # body frames: rotate about the vehicle's yaw; BODY_NED velocity is already NED-aligned
-            if frame != M.MAV_FRAME_BODY_NED:
-                c, s = math.cos(yaw_ned), math.sin(yaw_ned)
-                vel[:2] = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1]]
+            # body frames (MAVSDK set_velocity_body sends BODY_NED = forward, right, down): rotate by yaw
+            c, s = math.cos(yaw_ned), math.sin(yaw_ned)
+            vel[:2] = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1]]
             if not np.all(np.isnan(pos)):
                 here, _ = self.local_ned(now)
                 c, s = math.cos(yaw_ned), math.sin(yaw_ned)

@@ -242,3 +242,19 @@ def test_attitude_tilts_nose_down_when_accelerating_north():
     assert s.v.pitch < math.radians(-10) and abs(s.v.roll) < 1e-6
     s.run(3.0, each=stream(2.0, 0, 0))
     assert abs(s.v.pitch) < math.radians(1)   # steady speed: level again
+
+
+def test_body_frame_velocity_is_rotated_by_the_yaw():
+    s = Sim(params={"MIS_TAKEOFF_ALT": 1.0})
+    s.take_off()
+    s.v.yaw_ned = math.pi / 2      # facing east
+
+    def each(sim):
+        if round(sim.t * 100) % 5 == 0:   # forward 1 m/s, as MAVSDK set_velocity_body
+            sim.send(M.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, M.MAV_FRAME_BODY_NED, 0x9C7 | 1024, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0))
+    each(s)
+    s.cmd(M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    s.run(2.0, each=each)
+    _, v = s.v.local_ned(s.t)
+    assert v == pytest.approx([0.0, 1.0, 0.0], abs=0.05)
