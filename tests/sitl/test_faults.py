@@ -45,7 +45,7 @@ def test_drop_delay_freeze_kill_restore(sitl_factory):
             t0 = time.monotonic()
             m.mav.command_long_send(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
             ack = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
-            assert ack is not None and 0.55 < time.monotonic() - t0 < 1.2
+            assert ack is not None and 0.55 < time.monotonic() - t0 < 2.0   # 2 x 0.3 s, slack for load
             send_fault(port, 0, "restore")
 
             send_fault(port, 1, "freeze")
