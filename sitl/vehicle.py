@@ -586,7 +586,7 @@ class Vehicle:
                 nav = NavState.LOITER if not self.armed else nav
             else:
                 nav = {3: NavState.RTL, 4: NavState.LAND, 5: NavState.LOITER}.get(action, NavState.POSCTL)
-        if nav not in (NavState.LAND,) and not self.position_valid(now):
+        if nav is not NavState.LAND and self.armed and not self.on_ground and not self.position_valid(now):
             nav = NavState.LAND                    # PX4 DESCEND (shown as AUTO LAND)
         if nav is not self.nav and nav is not self.user_mode and self.armed:
             why = "offboard signal lost" if self.user_mode is NavState.OFFBOARD else "no position estimate"

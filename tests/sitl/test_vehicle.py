@@ -258,3 +258,21 @@ def test_body_frame_velocity_is_rotated_by_the_yaw():
     s.run(2.0, each=each)
     _, v = s.v.local_ned(s.t)
     assert v == pytest.approx([0.0, 1.0, 0.0], abs=0.05)
+
+
+def test_losing_the_vision_position_in_the_air_descends():
+    s = Sim(params={"EKF2_EV_CTRL": 1, "EKF2_GPS_CTRL": 0, "MIS_TAKEOFF_ALT": 1.0, "EKF2_NOAID_TOUT": 1_000_000})
+
+    def vision(sim):
+        if sim.t < 7.0 and round(sim.t * 100) % 5 == 0:
+            p = -sim.v.dyn.position   # world -> NED: (x, -y, -z); here x = y = 0
+            sim.send(M.MAVLink_vision_position_estimate_message(0, 0.0, 0.0, float(p[2]), 0, 0, 0,
+                                                                [NAN] + [0.0] * 20, 0))
+    vision(s)
+    assert s.heartbeat_mode() == "LOITER"          # on the ground: no failsafe mode shown
+    assert s.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert s.cmd(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 7) == M.MAV_RESULT_ACCEPTED
+    s.run(6.9, each=vision)
+    assert s.heartbeat_mode() == "LOITER" and not s.v.on_ground
+    s.run(1.2, each=vision)                          # vision stopped at 7 s, EKF2_NOAID_TOUT 1 s
+    assert s.heartbeat_mode() == "LAND"
