@@ -96,7 +96,10 @@ class ControlParams:
     degeneracy_tol: smallest eigenvalue of R^T R below which the estimate is declared
         degenerate (indicator I of [13] = 0) [m^2].
     normalisation: "selective" (2.2.2: g/|g| if |g| >= norm_threshold else g), "always",
-        "never", or "saturate" (g / max(|g|, norm_threshold): continuous).
+        "never", or "saturate" (g / max(|g|, norm_threshold): continuous). Default "saturate",
+        by the numbers: thesis test 1, algorithm 2, 1000 trials: 1000 at rest on the target with
+        saturate, 994 with selective (the other 6 chatter on the discontinuity); algorithm 1,
+        20 trials: 20 vs 16; lab (shape [16]): 10/10 vs 0/10 at rest.
     kappa: detection radius [m]; h: half side of the virtual box [m]; rho: repulsion depth in
         squared distance [m^2]; mu: jump-map hysteresis of [12] (switch when
         |J_{3-q}| <= mu |J_q|); barrier: Table 1 name; signal_scaling: factor (|J|+1)^2 of [17]
@@ -119,7 +122,7 @@ class ControlParams:
     memory: int = 5
     min_sample_spacing: float = 0.05
     degeneracy_tol: float = 1e-3
-    normalisation: str = "selective"
+    normalisation: str = "saturate"
     norm_threshold: float = 0.1
     kappa: float = 1.5
     h: float = 0.4
