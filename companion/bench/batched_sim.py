@@ -21,15 +21,15 @@ import time
 import numpy as np
 
 from companion.bench.results import BenchmarkResult, NotReady, Target
-from companion.bench.timing import profile_top
+from companion.bench.timing import Stopwatch, profile_top
 
 SCENARIO = "configs/scenarios/paper-test1.yaml"
 TARGETS = [
-    Target("batched sim: 1000 trials of test 1 (6 agents, 60 s, dt 0.02)",
-           "batched_sim.engine.seconds_per_1000_trials", "median", "<=", 10.0, "s"),
-    Target("batched sim vs plain batched numpy reference (side by side)",
+    Target("batched sim: 1000 trials of test 1 (6 agents, 60 s, dt 0.02), CPU time",
+           "batched_sim.engine.cpu_seconds_per_1000_trials", "median", "<=", 10.0, "s"),
+    Target("batched sim vs plain batched numpy reference (side by side, CPU time)",
            "batched_sim.ratio_vs_reference", "median", ">=", 3.0, "x"),
-    Target("batched sim vs one trial at a time, per-agent path (side by side)",
+    Target("batched sim vs one trial at a time, per-agent path (side by side, CPU time)",
            "batched_sim.ratio_vs_one_at_a_time", "median", ">=", 20.0, "x"),
     Target("batched vs per-agent trajectories: largest position difference",
            "batched_sim.max_trajectory_difference", "max", "<=", 1e-9, "m"),
@@ -80,12 +80,12 @@ def subset(setup, indices):
 def run_engine(sc, setup):
     from companion.sim.engine import simulate
 
-    t0 = time.perf_counter()
-    res = simulate(sc, setup=setup, engine="batched")
-    return time.perf_counter() - t0, res
+    with Stopwatch() as sw:
+        res = simulate(sc, setup=setup, engine="batched")
+    return sw, res
 
 
-def run_reference(sc, setup) -> tuple[float, np.ndarray]:
+def run_reference(sc, setup):
     """The plain implementation on the engine's own initial conditions (same trials)."""
     from companion.bench.reference_law import PlainParams, simulate_plain
 
@@ -96,29 +96,30 @@ def run_reference(sc, setup) -> tuple[float, np.ndarray]:
                          mu=cp.mu, max_speed=cp.max_speed,
                          formation_switching=cp.formation_switching != "off",
                          degenerate_eig=cp.degeneracy_tol)
-    t0 = time.perf_counter()
-    traj = simulate_plain(setup.starts, setup.offsets, setup.targets, setup.obstacles, params,
-                          setup.dt, setup.steps, record_every=RECORD_EVERY)
-    return time.perf_counter() - t0, traj
+    with Stopwatch() as sw:
+        traj = simulate_plain(setup.starts, setup.offsets, setup.targets, setup.obstacles, params,
+                              setup.dt, setup.steps, record_every=RECORD_EVERY)
+    return sw, traj
 
 
-def run_one_at_a_time(sc, setup, batched, indices) -> tuple[float, float]:
-    """Step each trial alone through AgentController (engine "per_agent"); (seconds, max |dr| [m])
-    against the batched run's trajectory of the same trial, sample by sample."""
+def run_one_at_a_time(sc, setup, batched, indices) -> tuple[float, float, float]:
+    """Step each trial alone through AgentController (engine "per_agent"); (wall s, cpu s,
+    max |dr| [m] against the batched run's trajectory of the same trial, sample by sample)."""
     from companion.sim.engine import simulate
 
-    elapsed = 0.0
+    wall = cpu = 0.0
     worst = 0.0
     for k in indices:
         one = subset(setup, [k])
-        t0 = time.perf_counter()
-        res = simulate(sc, setup=one, engine="per_agent")
-        elapsed += time.perf_counter() - t0
+        with Stopwatch() as sw:
+            res = simulate(sc, setup=one, engine="per_agent")
+        wall += sw.wall
+        cpu += sw.cpu
         a, b = res.positions[0], batched.positions[k]
         if a.shape != b.shape or not np.array_equal(res.times, batched.times):
             raise RuntimeError(f"per-agent and batched recordings differ in shape: {a.shape} vs {b.shape}")
         worst = max(worst, float(np.max(np.abs(a - b))))
-    return elapsed, worst
+    return wall, cpu, worst
 
 
 def reference_agreement(batched, reference_traj) -> float:
@@ -134,27 +135,28 @@ def run(ctx) -> BenchmarkResult:
     p = plan(ctx.quick)
     sc = load(ctx.repo, p.duration_s)
     result = BenchmarkResult("batched_sim", targets=list(TARGETS))
-    engine_tps, ref_tps, single_tps, ratio_ref, ratio_single, diffs, agree = [], [], [], [], [], [], []
-    located_engine, located_ref = [], []
+    wall = {"engine": [], "reference": [], "single": []}  # trials per wall second
+    cpu = {"engine": [], "reference": [], "single": []}  # trials per CPU second
+    diffs, agree, located_engine, located_ref = [], [], [], []
     steps = 0
     for rep in range(p.repeats):
         seed = int(sc.sim.seed) + rep
         setup = make_setup(sc, p.trials, seed)
         steps = setup.steps
         ctx.say(f"  repeat {rep + 1}/{p.repeats}: engine, {p.trials} trials x {setup.steps} steps")
-        t_engine, res = run_engine(sc, setup)
-        ctx.say(f"    engine {t_engine:.2f} s; plain reference ...")
-        t_ref, ref_traj = run_reference(sc, setup)
-        ctx.say(f"    reference {t_ref:.2f} s; one at a time, {p.sample_trials} trials ...")
+        sw_e, res = run_engine(sc, setup)
+        ctx.say(f"    engine {sw_e.wall:.2f} s wall, {sw_e.cpu:.2f} s CPU; plain reference ...")
+        sw_r, ref_traj = run_reference(sc, setup)
+        ctx.say(f"    reference {sw_r.wall:.2f} s wall, {sw_r.cpu:.2f} s CPU; one at a time, "
+                f"{p.sample_trials} trials ...")
         idx = list(range(min(p.sample_trials, p.trials)))
-        t_single, diff = run_one_at_a_time(sc, setup, res, idx)
-        ctx.say(f"    one at a time {t_single:.2f} s, max difference {diff:.3g} m")
-        e, r, s1 = p.trials / t_engine, p.trials / t_ref, len(idx) / t_single
-        engine_tps.append(e)
-        ref_tps.append(r)
-        single_tps.append(s1)
-        ratio_ref.append(e / r)
-        ratio_single.append(e / s1)
+        w1, c1, diff = run_one_at_a_time(sc, setup, res, idx)
+        ctx.say(f"    one at a time {w1:.2f} s wall, {c1:.2f} s CPU, max difference {diff:.3g} m")
+        for name, (w, c, n) in {"engine": (sw_e.wall, sw_e.cpu, p.trials),
+                                "reference": (sw_r.wall, sw_r.cpu, p.trials),
+                                "single": (w1, c1, len(idx))}.items():
+            wall[name].append(n / w)
+            cpu[name].append(n / c)
         diffs.append(diff)
         agree.append(reference_agreement(res, ref_traj))
         located_engine.append(sum(1 for m in res.metrics if m.located) / p.trials)
@@ -165,15 +167,21 @@ def run(ctx) -> BenchmarkResult:
                     "repeats": p.repeats, "one_at_a_time_trials_per_repeat": p.sample_trials,
                     "record_every_steps": RECORD_EVERY,
                     "order": "engine, reference, one-at-a-time, interleaved per repeat"}
-    result.add("batched_sim.engine.trials_per_s", "trials/s", engine_tps, "simulator, batched")
-    result.add("batched_sim.engine.seconds_per_1000_trials", "s", [1000.0 / x for x in engine_tps],
-               "simulator: wall time for 1000 trials (scaled linearly when fewer ran)")
-    result.add("batched_sim.reference.trials_per_s", "trials/s", ref_tps, "plain batched numpy reference")
-    result.add("batched_sim.reference.seconds_per_1000_trials", "s", [1000.0 / x for x in ref_tps])
-    result.add("batched_sim.one_at_a_time.trials_per_s", "trials/s", single_tps,
-               "AgentController.step per agent per tick, one trial at a time")
-    result.add("batched_sim.ratio_vs_reference", "x", ratio_ref)
-    result.add("batched_sim.ratio_vs_one_at_a_time", "x", ratio_single)
+    for name, label in (("engine", "simulator, batched"), ("reference", "plain batched numpy reference"),
+                        ("single", "one trial at a time through AgentController.step")):
+        key = "one_at_a_time" if name == "single" else name
+        result.add(f"batched_sim.{key}.trials_per_s", "trials/s", cpu[name], f"{label}, per CPU second")
+        result.add(f"batched_sim.{key}.wall_trials_per_s", "trials/s", wall[name], f"{label}, per wall second")
+        result.add(f"batched_sim.{key}.cpu_seconds_per_1000_trials", "s", [1000.0 / x for x in cpu[name]],
+                   f"{label}: CPU time for 1000 trials (scaled linearly when fewer ran)")
+        result.add(f"batched_sim.{key}.wall_seconds_per_1000_trials", "s", [1000.0 / x for x in wall[name]],
+                   f"{label}: wall time for 1000 trials (scaled linearly when fewer ran)")
+    result.add("batched_sim.ratio_vs_reference", "x", [a / b for a, b in zip(cpu["engine"], cpu["reference"])],
+               "CPU-time ratio, same trials, same repeat")
+    result.add("batched_sim.ratio_vs_one_at_a_time", "x", [a / b for a, b in zip(cpu["engine"], cpu["single"])],
+               "CPU-time ratio, same trials, same repeat")
+    result.add("batched_sim.wall_ratio_vs_reference", "x", [a / b for a, b in zip(wall["engine"], wall["reference"])])
+    result.add("batched_sim.wall_ratio_vs_one_at_a_time", "x", [a / b for a, b in zip(wall["engine"], wall["single"])])
     result.add("batched_sim.max_trajectory_difference", "m", diffs,
                "largest |r_batched - r_per_agent| over the sampled trials, agents and recorded steps")
     result.add("batched_sim.reference_final_position_difference", "m", agree,
@@ -182,11 +190,19 @@ def run(ctx) -> BenchmarkResult:
     result.add("batched_sim.engine.located_fraction", "%", [100.0 * x for x in located_engine])
     result.add("batched_sim.reference.located_fraction", "%", [100.0 * x for x in located_ref],
                "final centroid within eps of [14] (no rest criterion)")
-    result.info += [("batched sim throughput", "batched_sim.engine.trials_per_s", "median"),
-                    ("plain reference: 1000 trials", "batched_sim.reference.seconds_per_1000_trials", "median"),
-                    ("one trial at a time (per-agent path)", "batched_sim.one_at_a_time.trials_per_s", "median"),
-                    ("located fraction: engine / reference",
-                     ["batched_sim.engine.located_fraction", "batched_sim.reference.located_fraction"], "median")]
+    result.info += [
+        ("batched sim: 1000 trials, CPU / wall", ["batched_sim.engine.cpu_seconds_per_1000_trials",
+                                                  "batched_sim.engine.wall_seconds_per_1000_trials"], "median"),
+        ("plain reference: 1000 trials, CPU / wall", ["batched_sim.reference.cpu_seconds_per_1000_trials",
+                                                      "batched_sim.reference.wall_seconds_per_1000_trials"], "median"),
+        ("one trial at a time (per-agent path), CPU / wall", ["batched_sim.one_at_a_time.trials_per_s",
+                                                              "batched_sim.one_at_a_time.wall_trials_per_s"], "median"),
+        ("wall-time ratios: vs reference / vs one at a time", ["batched_sim.wall_ratio_vs_reference",
+                                                               "batched_sim.wall_ratio_vs_one_at_a_time"], "median"),
+        ("located fraction: engine / reference",
+         ["batched_sim.engine.located_fraction", "batched_sim.reference.located_fraction"], "median"),
+        ("engine vs reference: largest final-position difference", "batched_sim.reference_final_position_difference", "max"),
+    ]
     if ctx.profile and not ctx.quick:
         missed = [o for o in result.outcomes() if o.met is False and "ratio" not in o.measurement
                   and "difference" not in o.measurement]

@@ -1,5 +1,9 @@
 """Timing and profiling helpers shared by the benchmarks.
 
+Every timing is taken twice: wall time and CPU time. The machines we run on are shared (other
+people's test suites run beside the benchmark); CPU time is what the work itself costs, wall
+time what a user waits. Targets are judged on CPU time; the table shows both.
+
 `perf_counter_ns` around each call; garbage collection is left on (flight runs with it on).
 Profiles are cProfile's top entries by cumulative and by own time, as plain text lines that go
 into the JSON and the report, so that whoever owns the slow piece sees where the time goes.
@@ -14,17 +18,36 @@ import time
 from typing import Callable
 
 
-def time_each(fn: Callable[[], object], repeats: int, warmup: int = 0) -> list[float]:
-    """Wall time of each of `repeats` calls of fn, in microseconds (after `warmup` calls)."""
+def time_each(fn: Callable[[], object], repeats: int, warmup: int = 0) -> tuple[list[float], list[float]]:
+    """(wall, cpu) time of each of `repeats` calls of fn, in microseconds, after `warmup` calls.
+
+    cpu is this thread's CPU time (CLOCK_THREAD_CPUTIME_ID): on a shared machine it leaves out
+    the time the thread waited for a core, which wall time includes."""
     for _ in range(warmup):
         fn()
-    out = []
-    clock = time.perf_counter_ns
+    wall, cpu = [], []
+    clock, tclock = time.perf_counter_ns, time.thread_time_ns
     for _ in range(repeats):
+        c0 = tclock()
         t0 = clock()
         fn()
-        out.append((clock() - t0) / 1000.0)
-    return out
+        t1 = clock()
+        c1 = tclock()
+        wall.append((t1 - t0) / 1000.0)
+        cpu.append((c1 - c0) / 1000.0)
+    return wall, cpu
+
+
+class Stopwatch:
+    """Wall and process CPU seconds of a block: `with Stopwatch() as sw: ...; sw.wall, sw.cpu`."""
+
+    def __enter__(self) -> "Stopwatch":
+        self._w, self._c = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.wall = time.perf_counter() - self._w
+        self.cpu = time.process_time() - self._c
 
 
 def time_once(fn: Callable[[], object]) -> tuple[float, object]:
