@@ -113,3 +113,23 @@ def test_agent_step_is_the_batched_law_with_one_row():
             assert np.array_equal(v_single, out.v[:, :, 0].T), k
             shared = out.shared[:, 0]
             pos = pos + 0.02 * v_single
+
+
+big = st.floats(-1e150, 1e150, allow_nan=False, allow_infinity=False)
+
+
+@pytest.mark.slow
+@settings(max_examples=100, deadline=None)
+@given(pts=st.lists(st.tuples(big, big), min_size=6, max_size=6),
+       sig=st.lists(st.floats(-1e300, 1e300, allow_nan=False), min_size=6, max_size=6),
+       obs=st.lists(st.tuples(big, big), min_size=0, max_size=2), alg=st.sampled_from([1, 2]),
+       version=st.sampled_from([0, 1, 2]))
+def test_absurd_but_finite_input_still_gives_a_finite_capped_command(pts, sig, obs, alg, version):
+    p = ControlParams(algorithm=alg, safety=SafetyParams(version=version, boundary=((0.0, 7.0), (-3.0, 3.0))))
+    pos = np.array(pts)
+    J = np.array(sig)
+    ctrl = AgentController(p, OFF, 0)
+    o = np.array(obs).reshape(-1, 2)
+    for k in range(2):
+        cmd = ctrl.step(0.02 * k, pos[0], float(J[0]), NeighbourObs(pos[1:], J[1:], np.arange(1, 6)), o)
+        assert np.all(np.isfinite(cmd.velocity)) and np.hypot(*cmd.velocity) <= p.max_speed * (1 + 1e-12)
