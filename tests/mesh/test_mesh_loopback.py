@@ -11,7 +11,7 @@ import zenoh
 
 from companion.mesh import Mesh, MeshConfig, StateMessage, new_boot_id, state_key
 from companion.mesh import messages as m
-from conftest import free_ports, wait_for
+from meshtest_util import free_ports, wait_for
 
 SWARM = "t"
 

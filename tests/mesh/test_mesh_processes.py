@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from companion.mesh import Mesh, MeshConfig
-from conftest import free_ports, wait_for
+from meshtest_util import free_ports, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 PEER = Path(__file__).with_name("mesh_peer.py")

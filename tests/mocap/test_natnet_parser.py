@@ -144,7 +144,7 @@ def _sized(count: int, body: bytes) -> bytes:
     return struct.pack("<ii", count, len(body)) + body
 
 
-def full_41_frame_payload() -> bytes:
+def full_41_frame_payload(with_skeleton: bool = True) -> bytes:
     """A 4.1 frame with something in every block, built by hand from the layout."""
     rb = lambda i, x: struct.pack("<i3f4ffh", i, x, 1.0, 2.0, 0.0, 0.0, 0.0, 1.0, 0.001, 1)  # noqa: E731
     p = struct.pack("<i", 4242)
@@ -152,7 +152,10 @@ def full_41_frame_payload() -> bytes:
                 + b"all\0" + struct.pack("<i", 1) + struct.pack("<3f", 9, 9, 9))
     p += _sized(3, struct.pack("<9f", *range(9)))  # legacy markers
     p += _sized(2, rb(7, 0.5) + struct.pack("<i3f4ffh", 9, -1.0, 0.0, 0.0, 0.1, 0.2, 0.3, 0.9, 0.002, 0))
-    p += _sized(1, struct.pack("<ii", 3, 2) + rb(0x30001, 0.1) + rb(0x30002, 0.2))  # skeleton
+    if with_skeleton:
+        p += _sized(1, struct.pack("<ii", 3, 2) + rb(0x30001, 0.1) + rb(0x30002, 0.2))  # skeleton
+    else:
+        p += _sized(0, b"")
     p += _sized(1, struct.pack("<ii", 11, 1) + rb(1, 0.0) + struct.pack("<i", 1) + struct.pack("<i3ffhf", 5, 0, 0, 0, 0.01, 0, 0.0))
     p += _sized(1, struct.pack("<i3ffhf", 0x70002, 1.0, 2.0, 3.0, 0.02, 11, 0.0001))
     p += _sized(1, struct.pack("<ii", 1, 2) + struct.pack("<i2f", 2, 1.5, 2.5) + struct.pack("<i", 0))  # force plate

@@ -1,10 +1,9 @@
-"""Helpers for mesh tests: free loopback ports and waiting on conditions."""
+"""Helpers for mesh tests (not a conftest: imported by name): free loopback ports, waiting."""
 
 import random
 import socket
 import time
 
-import pytest
 
 
 def free_ports(n: int) -> list[int]:
@@ -39,8 +38,3 @@ def wait_for(cond, timeout: float = 5.0, step: float = 0.01):
             return v
         time.sleep(step)
     return cond()
-
-
-@pytest.fixture
-def ports():
-    return free_ports
