@@ -81,6 +81,7 @@ class FailsafeSettings:
     link_lost_s: float = 1.5            # autopilot silent this long -> stop commanding
     neighbours_lost_hold_s: float = 3.0  # no neighbour this long (when the swarm has peers) -> hold
     watchdog_periods: float = 3.0       # control loop silent this many periods -> zero velocity
+    stall_resume_s: float = 1.0         # a stall shorter than this resumes flying; longer -> land
     on_sigterm: SigtermAction = "land"
     land_timeout_s: float = 20.0        # how long to wait for touchdown before giving up
 
@@ -360,6 +361,7 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
         link_lost_s=fs_r.number("link_lost_s", d.link_lost_s, positive=True),
         neighbours_lost_hold_s=fs_r.number("neighbours_lost_hold_s", d.neighbours_lost_hold_s, positive=True),
         watchdog_periods=fs_r.number("watchdog_periods", d.watchdog_periods, lo=1.5, hi=50.0),
+        stall_resume_s=fs_r.number("stall_resume_s", d.stall_resume_s, positive=True),
         on_sigterm=fs_r.string("on_sigterm", d.on_sigterm, choices=("land", "hold")),
         land_timeout_s=fs_r.number("land_timeout_s", d.land_timeout_s, positive=True),
     )

@@ -154,6 +154,7 @@ class Agent:
             escalate_after_s=self.cfg.failsafe.pose_stale_land_s,
         )
         self._inject_crash = False
+        self._stall_land = False
         self._wd_interval = SystemdNotifier.watchdog_interval_s()
         self._wd_last = 0.0
 
@@ -328,7 +329,7 @@ class Agent:
             self._end_reason = f"mission timeout {timeout:.0f} s"
         self.watchdog.disarm()
         reason = self._end_reason
-        code = 1 if reason.startswith("failsafe") or self.watchdog.tripped else 0
+        code = 1 if reason.startswith("failsafe") or self._stall_land else 0
         if self.phase is Phase.RELEASED:
             self.say(f"not commanding any more ({reason}); the vehicle is the pilot's", logging.WARNING)
             return 1
@@ -441,12 +442,26 @@ class Agent:
         if self.watchdog.detector.escalated:
             # The watchdog landed the vehicle from its thread while we were stuck: that LAND is ours.
             self.supervisor.offboard.released()
+            self._stall_land = True
+        elif f.gate.tripped and not self._stall_land:
+            # The loop is back after a stall the watchdog caught (it zeroed the velocity). A short
+            # one (a scheduling hiccup) is survivable: resume. A long one means the loop cannot be
+            # trusted: land.
+            stall = self.stats.last_dt_s
+            if stall < self.cfg.failsafe.stall_resume_s:
+                self.say(f"control loop stalled {stall:.2f} s (watchdog sent zero velocity): resuming",
+                         logging.WARNING)
+                f.gate.reopen()
+            else:
+                self.say(f"control loop stalled {stall:.2f} s (over {self.cfg.failsafe.stall_resume_s:.1f} s): landing",
+                         logging.ERROR)
+                self._stall_land = True
         decision = self.supervisor.step(TickInputs(
             now=now, last_pose_t=pose.t_rx if pose is not None else None,
             last_telemetry_t=tel.last_rx_t, connected=tel.connected, flight_mode=tel.flight_mode,
             neighbour_count=len(peers), expects_peers=len(self.cfg.members) > 1,
             stop_requested=self.stop_requested, land_requested=self.land_requested is not None,
-            watchdog_tripped=self.watchdog.tripped,
+            watchdog_tripped=self._stall_land,
         ))
         if decision.action != self.last_action:
             self.say(f"failsafe: {decision.action.name}" + (f" ({'; '.join(decision.reasons)})" if decision.reasons else ""),

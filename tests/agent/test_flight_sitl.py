@@ -43,8 +43,16 @@ def _fly_until_moving(f: SoloFlight, min_speed: float = 0.3) -> None:
 
 
 def test_arms_takes_off_flies_offboard_and_lands_on_mission_land(flight):
-    f = flight()
+    """Also: a short stall (a 0.4 s scheduling hiccup, injected) is zeroed by the watchdog and
+    the flight resumes."""
+    f = flight(extra_env={"COMPANION_FREEZE_S": "0.4"})
     _fly_until_moving(f)
+    f.agent.send_signal(signal.SIGUSR1)
+    f.out.wait_for("control loop stalled", 3)
+    f.out.wait_for("s (watchdog sent zero velocity): resuming", 3)
+    deadline = time.monotonic() + 3
+    while f.vehicle_speed()[1] < 0.3:
+        assert time.monotonic() < deadline, "did not resume after a short stall"
     time.sleep(1.0)  # fly on a little, so the record has a leg to check
     f.command("land")
     f.out.wait_for("landing (land command)", 5)
