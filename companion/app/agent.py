@@ -530,7 +530,8 @@ class Agent:
             velocity=np.asarray(vel if vel is not None else np.zeros(3), dtype=float),
             J=float(J), J_q=float(cmd.J_q if cmd is not None else J),
             shared_signal=float(cmd.shared_signal if cmd is not None else J),
-            avoiding=bool(cmd.avoiding) if cmd is not None else False, phase=self.phase.value,
+            avoiding=bool(cmd.avoiding) if cmd is not None else False,
+            phase="holding" if self.phase is Phase.OFFBOARD and self.last_action is Action.HOLD else self.phase.value,
         ))
 
     def _journal_events(self, p2: np.ndarray, peers) -> None:

@@ -25,6 +25,7 @@ class ZenohMeshPort:
         self._seq = 0
         self._rate_hz = cfg.rate_hz
         self.neighbour_count = 0
+        self._last_command: str | None = None
 
     @property
     def stats(self):
@@ -45,6 +46,7 @@ class ZenohMeshPort:
             position=tuple(float(v) for v in s.position[:3]), velocity=tuple(float(v) for v in s.velocity[:3]),
             J=float(s.J), J_q=float(s.J_q), shared_signal=float(s.shared_signal), slot=int(s.slot),
             avoiding=bool(s.avoiding), phase=s.phase, loop_hz=self._rate_hz, neighbours=self.neighbour_count,
+            last_command=self._last_command,
         ))
 
     def peers(self) -> list[Peer]:
@@ -59,4 +61,8 @@ class ZenohMeshPort:
         return self._mesh.alive()
 
     def poll_commands(self) -> list[str]:
-        return [c.kind for c in self._mesh.poll_commands()]
+        """Commands since the last poll; the id of the last one is acknowledged in our state."""
+        cmds = self._mesh.poll_commands()
+        if cmds:
+            self._last_command = cmds[-1].command_id
+        return [c.kind for c in cmds]

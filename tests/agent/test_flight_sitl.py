@@ -54,7 +54,13 @@ def test_arms_takes_off_flies_offboard_and_lands_on_mission_land(flight):
     while f.vehicle_speed()[1] < 0.3:
         assert time.monotonic() < deadline, "did not resume after a short stall"
     time.sleep(1.0)  # fly on a little, so the record has a leg to check
-    f.command("land")
+    import subprocess
+    import sys
+
+    mission = subprocess.run([sys.executable, "-m", "companion", "mission", "land", "--swarm", f.swarm,
+                              "--connect", f"tcp/127.0.0.1:{f.zenoh_port}", "--discover", "1.0", "--timeout", "5"],
+                             capture_output=True, text=True, timeout=30, start_new_session=True)
+    assert mission.returncode == 0, mission.stdout + mission.stderr   # the agent acknowledged
     f.out.wait_for("landing (land command)", 5)
     f.out.wait_for("landed and disarmed", 20)
     assert f.wait_exit(10) == 0
