@@ -26,6 +26,8 @@ def main() -> int:
     p.add_argument("--connect", type=int, action="append", default=[])
     p.add_argument("--rate", type=float, default=20.0)
     p.add_argument("--lease", type=float, default=1.0)
+    p.add_argument("--no-ack", action="store_true", help="act on commands but never report last_command")
+    p.add_argument("--deaf", action="store_true", help="ignore every command")
     a = p.parse_args()
     cfg = MeshConfig(a.swarm, a.id, listen=(f"tcp/127.0.0.1:{a.listen}",),
                      connect=tuple(f"tcp/127.0.0.1:{c}" for c in a.connect), lease_s=a.lease)
@@ -36,7 +38,9 @@ def main() -> int:
         period = 1.0 / a.rate
         while True:
             for cmd in mesh.poll_commands():
-                phase, ack = PHASE_AFTER[cmd.kind], cmd.command_id
+                if a.deaf:
+                    continue
+                phase, ack = PHASE_AFTER[cmd.kind], (None if a.no_ack else cmd.command_id)
                 print(json.dumps({"event": "command", "kind": cmd.kind, "cid": cmd.command_id}), flush=True)
             seq += 1
             n = len(mesh.neighbours())

@@ -18,8 +18,9 @@ ROOT = Path(__file__).resolve().parents[2]
 PEER = Path(__file__).with_name("mesh_peer.py")
 
 
-def start_peer(swarm, agent_id, listen, connect=(), lease=1.0):
-    cmd = [sys.executable, str(PEER), "--swarm", swarm, "--id", str(agent_id), "--listen", str(listen), "--lease", str(lease)]
+def start_peer(swarm, agent_id, listen, connect=(), lease=1.0, extra=()):
+    cmd = [sys.executable, str(PEER), "--swarm", swarm, "--id", str(agent_id), "--listen", str(listen), "--lease", str(lease),
+           *extra]
     for c in connect:
         cmd += ["--connect", str(c)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -114,6 +115,24 @@ def test_mission_cli_start_then_land_one_agent(swarm_of_two):
     with observer([p1, p2]) as obs:
         assert wait_for(lambda: obs.latest().get(2) and obs.latest()[2].state.phase == "landing", timeout=5)
         assert wait_for(lambda: obs.latest().get(1) and obs.latest()[1].state.phase == "flying", timeout=5)
+
+
+def test_mission_cli_confirms_by_phase_and_reports_deaf_agents():
+    p1, p2 = free_ports(2)
+    procs = [start_peer("py", 1, p1, extra=["--no-ack"]), start_peer("py", 2, p2, connect=[p1], extra=["--deaf"])]
+    try:
+        ep = [f"--connect=tcp/127.0.0.1:{p}" for p in (p1, p2)]
+        out = _mission("start", "--swarm", "py", *ep, "--agent", "1", "--json")
+        rep = json.loads(out.stdout)
+        assert out.returncode == 0, out.stdout
+        assert rep["agents"] == [{"id": 1, "status": "confirmed by phase", "phase": "flying", "ack_ms": rep["agents"][0]["ack_ms"]}]
+        out = _mission("stop", "--swarm", "py", *ep, "--timeout", "1")
+        assert out.returncode == 1, out.stdout
+        assert "agent 1: phase flying -> holding" in out.stdout
+        assert "agent 2: no acknowledgement" in out.stdout and "NOT acknowledged by: 2" in out.stdout
+    finally:
+        for p in procs:
+            stop(p, signal.SIGKILL)
 
 
 def test_mission_cli_reports_absent_swarm():
