@@ -177,7 +177,7 @@ class Mesh:
                 loop = None
         self._loop = loop
         if loop is not None:
-            self._command_queue = asyncio.Queue()
+            self._command_queue = asyncio.Queue(maxsize=64)
         cfg = self.config
         try:
             self._session = zenoh.open(cfg.zenoh_config())
@@ -365,7 +365,7 @@ class Mesh:
                 self._commands.append(cmd)
             if self._loop is not None and self._command_queue is not None:
                 try:
-                    self._loop.call_soon_threadsafe(self._command_queue.put_nowait, cmd)
+                    self._loop.call_soon_threadsafe(self._enqueue_command, cmd)
                 except RuntimeError:  # loop closed: the poll table still has it
                     pass
         except Rejected as e:
@@ -375,6 +375,15 @@ class Mesh:
             with self._lock:
                 self.stats.commands_dropped["internal"] += 1
             log.exception("mesh: unexpected error on a command")
+
+    def _enqueue_command(self, cmd: SwarmCommand) -> None:
+        """On the loop: queue for next_command, dropping the oldest if nobody is awaiting."""
+        q = self._command_queue
+        if q is None:
+            return
+        if q.full():
+            q.get_nowait()
+        q.put_nowait(cmd)
 
     def _on_alive(self, sample) -> None:
         import zenoh
