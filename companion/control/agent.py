@@ -79,6 +79,8 @@ class AgentController:
         self._law = Law(params)
         self._state = LawState.initial(params, (1,))
         self._table: dict[int, tuple[int, float, float]] = {}  # id -> (mode, cos, sin)
+        self._F = np.ascontiguousarray(off.T)  # (2, N), static formation
+        self._F_nb = self._F[:, :, None]
         self.last: StepResult | None = None
 
     @property
@@ -126,7 +128,11 @@ class AgentController:
             nb[:2, slots, 0] = nb_pos.T
             nb[2, slots, 0] = nb_sig
             mask[slots, 0] = 1.0
-        F = rotated_offsets(self.offsets, self.params.omega, float(t)).T  # (2, N)
+        if self.params.omega == 0.0:
+            F, F_nb = self._F, self._F_nb
+        else:
+            F = rotated_offsets(self.offsets, self.params.omega, float(t)).T  # (2, N) at t, [24]
+            F_nb = F[:, :, None]
         p1 = pos.reshape(2, 1)
         # obstacle table aligned with what is sensed now
         if obstacle_positions is None:
@@ -152,7 +158,7 @@ class AgentController:
                 ob_frame[1, j, 0] = e[2]
         ob_rel = p1[:, None] - obs.T[:, :, None]  # (2, M, 1)
         r = self._law.step(self._state, p1, np.array([J]), F[:, self.slot:self.slot + 1], nb, mask,
-                           F[:, :, None], ob_rel, ob_mode, ob_frame, boundary_on,
+                           F_nb, ob_rel, ob_mode, ob_frame, boundary_on,
                            None if u_extra is None else np.asarray(u_extra, dtype=float).reshape(2, 1))
         self.last = r
         modes = r.mode[:, 0].tolist()

@@ -108,11 +108,12 @@ def jump_map(mode, is_sensed, valid, Jq, mu: float):
     in mode 1, mode 2.
     """
     a = np.abs(Jq)
-    to2 = (mode == 1) & valid[1] & (a[1] < mu * a[0])
-    to1 = (mode == 2) & valid[0] & (a[0] < mu * a[1])
-    out = np.where(to2, 2, np.where(to1, 1, mode))
-    out = np.where(mode == 0, np.where(valid[0], 1, 2), out)
-    return np.where(is_sensed, out, 0).astype(np.int8)
+    m = mu * a
+    to2 = (mode == 1) & valid[1] & (a[1] < m[0])
+    to1 = (mode == 2) & valid[0] & (a[0] < m[1])
+    out = mode + to2.view(np.int8) - to1.view(np.int8)  # 1 -> 2 is +1, 2 -> 1 is -1
+    out = np.where(mode == 0, 2 - valid[0].view(np.int8), out)  # new: 1 if in O_1 else 2
+    return (out * is_sensed).astype(np.int8, copy=False)
 
 
 def smooth_saturation(b, limit: float):
@@ -171,7 +172,7 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
     B12 = barrier(geo.z, J if scale_by_signal else None)  # (2, M, *b)
     new_mode = jump_map(mode, is_sensed, geo.valid, J + B12, mu)
     m1 = new_mode == 1
-    B = np.where(m1, B12[0], np.where(new_mode == 2, B12[1], 0.0))
+    B = B12[0] * m1 + B12[1] * (new_mode == 2)  # exact: one factor is 1, the other 0
     b_sum = sum_items(B, nbatch)
     avoiding = (B < 0.0).any(axis=0) if B.shape[0] else np.zeros(J.shape, bool)
     if want_repulsion and B.shape[0] and avoiding.any():
