@@ -28,6 +28,9 @@ from companion.swarm.summary import summary_dict, write_plots
 from companion.swarm.table import LiveDisplay
 
 
+AGENT_LAND_GRACE_S = 25.0  # SIGTERM -> SIGKILL for an agent that is landing [s]
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", type=Path, default=DEFAULT_SCENARIO,
                         help="scenario YAML (default: thesis test 1, "
@@ -74,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         timeout_s=args.timeout, run_dir=args.run_dir, rate_hz=args.rate,
     )
     display = LiveDisplay(sys.stderr)
-    sup = ProcessSupervisor()
+    # Agents land on SIGTERM before they exit: give them the time a landing takes.
+    sup = ProcessSupervisor(grace_s=AGENT_LAND_GRACE_S)
     try:
         result = run_swarm(opts, sup, display)
     except ConfigError as exc:
@@ -115,7 +119,7 @@ def run_swarm(opts: SwarmOptions, sup: ProcessSupervisor | None = None,
 
         return MeshObserver(**kw)
 
-    sup = sup or ProcessSupervisor()
+    sup = sup or ProcessSupervisor(grace_s=AGENT_LAND_GRACE_S)
     launcher = Launcher(opts, sup, display, observer_factory)
 
     async def main() -> SwarmResult:
