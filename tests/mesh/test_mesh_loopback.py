@@ -11,6 +11,7 @@ import zenoh
 
 from companion.mesh import Mesh, MeshConfig, StateMessage, new_boot_id, state_key
 from companion.mesh import messages as m
+from companion.mesh.hostile import hostile_commands, hostile_states
 from meshtest_util import free_ports, wait_for
 
 SWARM = "t"
@@ -192,24 +193,7 @@ def test_hostile_messages_counted_and_dropped_while_good_ones_flow():
         assert 4 in a.latest()
         base = dict(a.stats.dropped)
         assert base == {}
-        good = json.loads(state(3, 1).encode())
-        bad = {
-            m.TYPE: dict(good, p=["x", 0, 0]),
-            m.OUT_OF_RANGE: dict(good, vel=[1e6, 0, 0]),
-            m.SCHEMA: dict(good, evil=True),
-            m.VERSION: dict(good, v=99),
-        }
-        assert b'"J":0.5,' in state(3, 1).encode()
-        injections = [(state_key(SWARM, 3), json.dumps(d).encode(), reason) for reason, d in bad.items()]
-        injections += [
-            (state_key(SWARM, 3), json.dumps(good, separators=(",", ":")).replace('"J":0.5,', '"J":NaN,').encode(), m.NOT_FINITE),
-            (state_key(SWARM, 3), b"\x00\xffnot json", m.NOT_JSON),
-            (state_key(SWARM, 3), b"{" + b" " * 4096 + b"}", m.TOO_LARGE),
-            # agent 3 speaking for agent 2, on its own key and on agent 2's
-            (state_key(SWARM, 3), json.dumps(dict(good, id=2)).encode(), m.ID_MISMATCH),
-            (state_key(SWARM, 2), json.dumps(dict(good, id=3, seq=10**9)).encode(), m.ID_MISMATCH),
-            (f"swarm/{SWARM}/agent/three/state", json.dumps(good).encode(), m.BAD_KEY),
-        ]
+        injections = hostile_states(SWARM, impostor_id=3, victim_id=2)
         expected = {}
         seq = 1000
         for key, payload, reason in injections:
@@ -225,10 +209,15 @@ def test_hostile_messages_counted_and_dropped_while_good_ones_flow():
         # a correct message from a third id is accepted: validation, not an allow-list
         hostile.put(state_key(SWARM, 3), state(3, 1).encode())
         assert wait_for(lambda: 3 in a.latest())
-        # hostile commands: counted, never delivered
-        for payload in (b'{"v":1,"cmd":"selfdestruct","cid":"0123456789abcdef"}', b"garbage", b'{"v":1,"cmd":"land","cid":"zz"}'):
-            hostile.put(f"swarm/{SWARM}/command", payload)
-        assert wait_for(lambda: sum(a.stats.commands_dropped.values()) >= 3)
+        # hostile commands: counted by reason, never delivered
+        cmds = hostile_commands(SWARM)
+        for key, payload, _ in cmds:
+            hostile.put(key, payload)
+        assert wait_for(lambda: sum(a.stats.commands_dropped.values()) >= len(cmds))
+        want = {}
+        for _, _, reason in cmds:
+            want[reason] = want.get(reason, 0) + 1
+        assert dict(a.stats.commands_dropped) == want
         assert a.poll_commands() == []
         assert a.stats.received == a.stats.accepted + sum(a.stats.dropped.values())
     finally:

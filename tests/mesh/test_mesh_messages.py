@@ -142,3 +142,22 @@ def test_command_round_trip_and_validation():
         with pytest.raises(Rejected) as e:
             decode_command(bad)
         assert e.value.reason == reason
+
+
+def test_hostile_catalogue_every_entry_rejected_with_its_reason():
+    from companion.mesh.hostile import hostile_commands, hostile_states
+
+    entries = hostile_states("lab", impostor_id=9, victim_id=2)
+    assert len({reason for _, _, reason in entries}) >= 9
+    for key, payload, reason in entries:
+        parts = key.split("/")
+        if not parts[3].isdigit():
+            assert reason == m.BAD_KEY
+            continue
+        with pytest.raises(Rejected) as e:
+            decode_state(payload, int(parts[3]))
+        assert e.value.reason == reason, (key, payload[:60])
+    for _, payload, reason in hostile_commands("lab"):
+        with pytest.raises(Rejected) as e:
+            decode_command(payload)
+        assert e.value.reason == reason
