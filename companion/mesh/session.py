@@ -325,6 +325,8 @@ class Mesh:
             if len(parts) != 5 or not parts[3].isdigit() or len(parts[3]) > 6:
                 raise Rejected(m.BAD_KEY, f"key {key[:80]!r} is not swarm/<name>/agent/<id>/state")
             key_id = int(parts[3])
+            if len(sample.payload) > m.MAX_STATE_BYTES:  # before copying a huge payload
+                raise Rejected(m.TOO_LARGE, f"{len(sample.payload)} bytes > limit {m.MAX_STATE_BYTES}")
             msg = m.decode_state(sample.payload.to_bytes(), key_id)
             if not self.config.observer and msg.agent_id == self.config.agent_id:
                 if not self.stats.dropped[m.DUPLICATE_ID]:
@@ -349,6 +351,8 @@ class Mesh:
         try:
             with self._lock:
                 self.stats.commands_received += 1
+            if len(sample.payload) > m.MAX_COMMAND_BYTES:
+                raise Rejected(m.TOO_LARGE, f"command of {len(sample.payload)} bytes")
             cmd = m.decode_command(sample.payload.to_bytes())
             cfg = self.config
             with self._lock:
