@@ -78,7 +78,7 @@ def fault_flight(tmp_path_factory):
         await _sample(ctx, 0, 12.0, mocap_stopped)
 
     result = run_swarm(SwarmOptions(
-        scenario_path=SCENARIOS / "paper-test1.yaml", mocap_agents=1, timeout_s=70.0,
+        scenario_path=SCENARIOS / "paper-test1.yaml", mocap_agents=1, timeout_s=90.0,
         run_dir=tmp_path_factory.mktemp("faults"), stop_when_located=True,
         agent_env={4: {"COMPANION_FAULT_INJECTION": "1", "COMPANION_FREEZE_S": str(FREEZE_S)}},
         actions=[

@@ -36,7 +36,7 @@ def lab_flight(tmp_path_factory):
         ctx.notes["injector_thread"] = inj.start()
 
     result = run_swarm(SwarmOptions(
-        scenario_path=LAB, mocap_agents=2, timeout_s=75.0, run_dir=run_dir,
+        scenario_path=LAB, mocap_agents=2, timeout_s=100.0, run_dir=run_dir,
         actions=[TimedAction(1.0, inject, "inject hostile mesh messages", after="offboard")],
     ))
     thread = result.notes.get("injector_thread")

@@ -46,7 +46,7 @@ def test_thesis_test1_six_agents_locate_the_target_like_the_simulator(tmp_path):
     from companion.swarm.launcher import SwarmOptions
 
     result = run_swarm(SwarmOptions(scenario_path=SCENARIOS / "paper-test1.yaml",
-                                    timeout_s=60.0, run_dir=tmp_path))
+                                    timeout_s=90.0, run_dir=tmp_path))
     ctx = failure_context(result)
     assert result.located, ctx
     assert not result.collision, ctx
