@@ -42,6 +42,18 @@ def hostile_cases(swarm: str, victim: int, other: int) -> list[tuple[str, str, b
     ]
 
 
+def catalogue_cases(swarm: str, victim: int, impostor: int = 99) -> tuple[list, list]:
+    """H4's catalogue (companion.mesh.hostile), as (reason, key, payload): states, commands.
+
+    Ours above was written independently from the message format; theirs covers every
+    rule of their decoder. Both are sent."""
+    from companion.mesh.hostile import hostile_commands, hostile_states
+
+    states = [(r, k, p) for k, p, r in hostile_states(swarm, impostor_id=impostor, victim_id=victim)]
+    commands = [(r, k, p) for k, p, r in hostile_commands(swarm)]
+    return states, commands
+
+
 @dataclass
 class Injector:
     """Connect to every agent endpoint and publish each case `rounds` times."""

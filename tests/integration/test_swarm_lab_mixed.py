@@ -13,7 +13,7 @@ from __future__ import annotations
 import pytest
 
 from .conftest import SCENARIOS, failure_context, report, require_stack
-from .hostile import Injector, hostile_cases
+from .hostile import Injector, catalogue_cases, hostile_cases
 
 LAB = SCENARIOS / "lab-1.yaml"
 MIN_SEPARATION_M = 0.25  # two small drones and a margin (issue 2's lab criterion)
@@ -31,16 +31,17 @@ def lab_flight(tmp_path_factory):
     def inject(ctx):
         name = ctx.swarm_name
         endpoints = [p.zenoh_endpoint for p in ctx.plans] + [ctx.ports.observer_endpoint]
-        inj = Injector(endpoints, hostile_cases(name, victim=2, other=3), rounds=20)
-        injectors.append(inj)
-        ctx.notes["injector_thread"] = inj.start()
+        states, commands = catalogue_cases(name, victim=2)
+        inj = Injector(endpoints, hostile_cases(name, victim=2, other=3) + states, rounds=20)
+        cmd = Injector(endpoints, commands, rounds=20)
+        injectors.extend([inj, cmd])
+        ctx.notes["injector_threads"] = [inj.start(), cmd.start()]
 
     result = run_swarm(SwarmOptions(
         scenario_path=LAB, mocap_agents=2, timeout_s=100.0, run_dir=run_dir,
         actions=[TimedAction(1.0, inject, "inject hostile mesh messages", after="offboard")],
     ))
-    thread = result.notes.get("injector_thread")
-    if thread is not None:
+    for thread in result.notes.get("injector_threads", []):
         thread.join(timeout=10)
     return result, injectors
 
@@ -74,12 +75,15 @@ def test_mocap_agents_flew_on_the_virtual_optitrack(lab_flight):
 def test_hostile_mesh_messages_are_counted_and_dropped_and_the_flight_goes_on(lab_flight):
     result, injectors = lab_flight
     ctx = failure_context(result)
-    assert injectors and injectors[0].error is None, (injectors, ctx)
-    sent = injectors[0].sent
-    assert sum(sent.values()) == 20 * 11, sent
-    dropped = result.notes["observer_mesh_stats"]["dropped"]
-    for reason, count in sent.items():
-        assert dropped.get(reason, 0) >= count, (reason, count, dropped)
+    assert len(injectors) == 2 and not any(i.error for i in injectors), (injectors, ctx)
+    states, commands = injectors
+    assert sum(states.sent.values()) == 20 * len(states.cases) >= 20 * 25, states.sent
+    assert sum(commands.sent.values()) == 20 * len(commands.cases), commands.sent
+    stats = result.notes["observer_mesh_stats"]
+    for reason, count in states.sent.items():
+        assert stats["dropped"].get(reason, 0) >= count, (reason, count, stats)
+    for reason, count in commands.sent.items():
+        assert stats["commands_dropped"].get(reason, 0) >= count, (reason, count, stats)
     # nothing hostile was accepted as a state: every accepted state came from a real agent
     assert set(result.phases) == {1, 2, 3, 4}, result.phases
     # and the flight went on: located, every agent landed cleanly (first test checks more)
