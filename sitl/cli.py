@@ -17,6 +17,7 @@ import asyncio
 import json
 import signal
 import sys
+from dataclasses import replace
 
 from companion.errors import ConfigError
 
@@ -84,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--position-source", choices=("gps", "vision", "both"), default="gps",
                    help="gps: position always valid; vision: only from VISION_POSITION_ESTIMATE/ODOMETRY "
                         "(EKF2_EV_CTRL=1, EKF2_GPS_CTRL=0); both: vision when fresh, else GPS")
+    a.add_argument("--vision-vehicles", type=_index_list, default=(), metavar="I,J,...",
+                   help="these vehicles (0-based) use vision only, whatever --position-source says "
+                        "(the virtual drones of a mixed swarm that fly on the virtual OptiTrack)")
     n = p.add_argument_group("virtual OptiTrack (NatNet 4.1)")
     n.add_argument("--natnet", action="store_true", help="stream vehicles, obstacles and target as rigid bodies")
     n.add_argument("--natnet-command-port", type=int, default=1510)
@@ -119,19 +123,39 @@ def _fault_main(argv: list[str]) -> int:
     return 0
 
 
+VISION_ONLY = {"EKF2_EV_CTRL": 1, "EKF2_GPS_CTRL": 0, "EKF2_HGT_REF": 3}
+
+
+def _index_list(text: str) -> tuple[int, ...]:
+    try:
+        out = tuple(int(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--vision-vehicles wants 0-based indices like 0,2; got {text!r}") from None
+    if any(i < 0 for i in out):
+        raise argparse.ArgumentTypeError(f"--vision-vehicles indices must be >= 0, got {text!r}")
+    return out
+
+
 def _layout(args):
     params = dict(args.param)
     if args.position_source == "vision":
-        params.update(EKF2_EV_CTRL=1, EKF2_GPS_CTRL=0, EKF2_HGT_REF=3)
+        params.update(VISION_ONLY)
     elif args.position_source == "both":
         params.update(EKF2_EV_CTRL=1)
     dyn = DynamicsSpec(model=args.dynamics, lag_s=args.lag_s, delay_s=args.delay_s,
                        accel_limit=args.accel_limit, noise_std=args.noise_std, seed=args.seed)
     if args.scenario:
-        return scenario_layout(args.scenario, dyn, params)
-    if args.vehicles_file:
-        return file_layout(args.vehicles_file, dyn, params)
-    return row_layout(args.vehicles or 1, args.spacing, dyn, params)
+        layout = scenario_layout(args.scenario, dyn, params)
+    elif args.vehicles_file:
+        layout = file_layout(args.vehicles_file, dyn, params)
+    else:
+        layout = row_layout(args.vehicles or 1, args.spacing, dyn, params)
+    for i in args.vision_vehicles:
+        if i >= len(layout.vehicles):
+            raise ValueError(f"--vision-vehicles: vehicle {i} does not exist ({len(layout.vehicles)} vehicles, 0-based)")
+    vehicles = tuple(replace(v, params={**v.params, **VISION_ONLY}) if v.index in args.vision_vehicles else v
+                     for v in layout.vehicles)
+    return replace(layout, vehicles=vehicles)
 
 
 async def _serve(world: World) -> None:

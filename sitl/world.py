@@ -225,7 +225,9 @@ class World:
                           "local_port": ep.transport.get_extra_info("sockname")[1] if ep.transport else None,
                           "start": [float(c) for c in v.config.start],
                           "rigid_body_name": v.config.body_name, "rigid_body_id": v.config.index + 1,
-                          "dynamics": v.config.dynamics.model}
+                          "dynamics": v.config.dynamics.model,
+                          "position_source": ("vision" if not v.gps_is_position_source else
+                                              "vision+gps" if v.vision_is_position_source else "gps")}
                          for v, ep in zip(self.vehicles, self.endpoints)],
             "natnet": self.natnet.info() if self.natnet else None,
             "control_port": self.control_port,

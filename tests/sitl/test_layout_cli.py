@@ -59,3 +59,13 @@ def test_cli_bad_scenario_exits_2_with_the_file_named():
     out = subprocess.run([sys.executable, "-m", "sitl.cli", "--scenario", "/nonexistent.yaml"], cwd=REPO,
                          capture_output=True, text=True, timeout=20)
     assert out.returncode == 2 and "/nonexistent.yaml" in out.stderr
+
+
+def test_vision_vehicles_make_only_those_vision_only():
+    from sitl.cli import _layout, build_parser
+
+    lay = _layout(build_parser().parse_args(["--vehicles", "3", "--vision-vehicles", "0,2", "--param", "COM_OF_LOSS_T=0.5"]))
+    ev = [v.params.get("EKF2_EV_CTRL", 0) for v in lay.vehicles]
+    gps = [v.params.get("EKF2_GPS_CTRL", 7) for v in lay.vehicles]
+    assert ev == [1, 0, 1] and gps == [0, 7, 0]
+    assert all(v.params["COM_OF_LOSS_T"] == 0.5 for v in lay.vehicles)
