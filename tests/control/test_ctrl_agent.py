@@ -119,6 +119,7 @@ big = st.floats(-1e150, 1e150, allow_nan=False, allow_infinity=False)
 
 
 @pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # overflow inside, guarded to a finite result
 @settings(max_examples=100, deadline=None)
 @given(pts=st.lists(st.tuples(big, big), min_size=6, max_size=6),
        sig=st.lists(st.floats(-1e300, 1e300, allow_nan=False), min_size=6, max_size=6),
