@@ -272,6 +272,42 @@ def run_swarm_until(opts, sup, done):
     return run_swarm(opts, sup, None)
 
 
+def sitl_alone_cpu(vehicles: int, seconds: float) -> float | None:
+    """CPU of the SITL world with `vehicles` vehicles and no client [% of one core]: what the
+    stub itself costs (physics + PX4-rate telemetry) before any agent connects."""
+    import sys
+
+    from companion.swarm.ports import PortAllocator
+
+    with PortAllocator() as alloc:  # reserve, then release just before the stub binds them
+        base = alloc.block(vehicles)[0]
+        control = alloc.one()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sitl.cli", "--vehicles", str(vehicles), "--base-port", str(base),
+         "--control-port", str(control)],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:  # the JSON ready line comes first
+            line = proc.stdout.readline() if proc.stdout else ""
+            if not line or line.startswith("{"):
+                break
+        time.sleep(1.0)
+        a = procstat.sample(proc.pid)
+        time.sleep(seconds)
+        b = procstat.sample(proc.pid)
+        if a is None or b is None:
+            return None
+        return cpu_percent([a, b])
+    finally:
+        os.killpg(proc.pid, 15)
+        try:
+            proc.wait(5.0)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, 9)
+            proc.wait()
+
+
 # ------------------------------------------------------------------------------- analysis
 
 def tick_arrays(flight: Flight, skip_s: float = 1.0) -> dict[str, np.ndarray]:
@@ -391,6 +427,15 @@ def run(ctx) -> BenchmarkResult:
     for name, lines in main.profiles.items():
         result.profile.append(f"== py-spy, {name}, {n_main}-agent flight ==")
         result.profile.extend(lines)
+    keys = []
+    for n in sizes:
+        c = sitl_alone_cpu(n, 4.0)
+        if c is not None:
+            keys.append(f"flight.sitl_alone.vehicles{n}.cpu_percent")
+            result.add(keys[-1], "% core", [c], f"sitl --vehicles {n}, no client connected")
+    if keys:
+        result.info.append((f"SITL world alone (no agents), {'/'.join(map(str, sizes))} vehicles, CPU",
+                            keys, "value"))
     largest = 0
     for n in sizes:
         ctx.say(f"  scale: {n} agents")

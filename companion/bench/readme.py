@@ -21,7 +21,9 @@ def render_table(results: dict[str, Any]) -> str:
         f"({m.get('cores', '?')} cores), Python {m.get('python', '?')}, numpy {m.get('numpy', '?')}"
         f"{', commit ' + m['git_commit'] if m.get('git_commit') else ''}, with "
         f"`{results.get('command', 'scripts/bench')}`"
-        f"{' (QUICK smoke run: not representative)' if results.get('quick') else ''}. "
+        f"{' (QUICK smoke run: not representative)' if results.get('quick') else ''}; "
+        f"load average at start {m.get('load_average_1_5_15', ['?'])[0]} (a shared machine: timings "
+        "are judged on CPU time, wall time shown beside). "
         "Medians over repeats unless the target names a percentile; full percentiles in "
         "`bench/results.json`.",
         "",
