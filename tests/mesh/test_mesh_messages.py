@@ -161,3 +161,35 @@ def test_hostile_catalogue_every_entry_rejected_with_its_reason():
         with pytest.raises(Rejected) as e:
             decode_command(payload)
         assert e.value.reason == reason
+
+
+def test_mesh_config_defaults_keep_to_the_given_endpoints():
+    import json as _json
+
+    from companion.mesh import MeshConfig
+
+    cfg = MeshConfig("lab", 3, listen=("tcp/127.0.0.1:7447",), connect=("tcp/127.0.0.1:7448",), lease_s=1.5)
+    z = cfg.zenoh_config()
+    get = lambda k: _json.loads(z.get_json(k))  # noqa: E731
+    assert get("mode") == "peer"
+    assert get("scouting/multicast/enabled") is False and get("scouting/gossip/enabled") is False
+    assert get("listen/endpoints") == ["tcp/127.0.0.1:7447"]
+    assert get("connect/endpoints") == ["tcp/127.0.0.1:7448"]
+    assert get("transport/link/tx/lease") == 1500
+
+
+@pytest.mark.parametrize(
+    "kw,message",
+    [
+        (dict(swarm="bad name", agent_id=1), "swarm name"),
+        (dict(swarm="lab/x", agent_id=1), "swarm name"),
+        (dict(swarm="lab"), "agent_id"),
+        (dict(swarm="lab", agent_id=70000), "outside"),
+        (dict(swarm="lab", agent_id=1, ttl_s=0), "positive"),
+    ],
+)
+def test_mesh_config_errors_say_what_to_fix(kw, message):
+    from companion.mesh import MeshConfig
+
+    with pytest.raises(ValueError, match=message):
+        MeshConfig(**kw)
