@@ -56,11 +56,11 @@ class World:
         return out
 
 
-async def _serve(multicast: bool):
+async def _serve(multicast: bool, **server_kw):
     cmd_port, data_port = free_udp_ports(2)
     world = World()
     server = sitl_natnet.NatNetServer(world.definitions, world.bodies, command_port=cmd_port, data_port=data_port,
-                                      multicast=multicast, rate_hz=200.0)
+                                      multicast=multicast, rate_hz=200.0, **server_kw)
     await server.start()
     cfg = NatNetConfig(multicast_group=nn.DEFAULT_MULTICAST_GROUP if multicast else None,
                        command_port=cmd_port, data_port=data_port, connect_timeout_s=2.0, keepalive_s=0.2)
@@ -93,6 +93,20 @@ def test_reads_bodies_by_name_and_id_in_world_frame(multicast):
                 assert mocap.latest("RP1").frame_number > f0
                 assert np.allclose(mocap.latest("RP1").position, [1.5, 2.0, 1.5], atol=1e-6)
                 assert mocap.stats.dropped.get("parse_error", 0) == 0
+        finally:
+            await server.stop()
+
+    asyncio.run(main())
+
+
+def test_unicast_keepalive_keeps_frames_coming():
+    async def main():
+        world, server, cfg = await _serve(False, unicast_ttl_s=0.3)  # server forgets silent clients after 0.3 s
+        try:
+            async with NatNetClient(cfg) as mocap:  # keep-alive every 0.2 s
+                await mocap.wait_for_body("RP1", 3.0)
+                await asyncio.sleep(1.0)
+                assert mocap.latest("RP1").age_s() < 0.1
         finally:
             await server.stop()
 
