@@ -242,3 +242,26 @@ def test_publish_to_receive_latency_loopback(pair):
     print(f"mesh loopback publish->receive: p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, "
           f"mean {statistics.mean(lat) * 1e6:.0f} us over {len(lat)}")
     assert p50 < 0.02
+
+
+@pytest.mark.parametrize("gossip", [False, True], ids=["no-gossip", "gossip"])
+def test_routing_chain_needs_full_mesh_or_gossip(gossip):
+    """A - B - C (A and C connect only to B): Zenoh peers do not forward for each other, so
+    without gossip C never hears A; with gossip scouting C learns A's endpoint and connects."""
+    pa, pb, pc = free_ports(3)
+    b = agent(2, pb, gossip_scouting=gossip)
+    a = agent(1, pa, connect=[pb], gossip_scouting=gossip)
+    c = agent(3, pc, connect=[pb], gossip_scouting=gossip)
+    try:
+        assert wait_for(lambda: 2 in c.alive() and 2 in a.alive())
+        seq = 0
+        deadline = time.monotonic() + (3.0 if gossip else 1.0)
+        while time.monotonic() < deadline and 1 not in c.latest():
+            seq += 1
+            a.publish_state(state(1, seq))
+            time.sleep(0.02)
+        assert 1 in b.latest()
+        assert (1 in c.latest()) is gossip
+    finally:
+        for m_ in (c, a, b):
+            m_.close()
