@@ -77,6 +77,7 @@ class Flight:
     all_offboard_s: float | None = None  # mission time when every agent flew offboard (None: never)
     reached_offboard: int = 0
     agent_errors: list[str] = field(default_factory=list)  # most common ERROR lines of the agents
+    agent_threads: list[tuple[str, float]] = field(default_factory=list)  # one agent's CPU by thread [% core]
 
 
 def _wall_from_monotonic(mono: float) -> float:
@@ -95,6 +96,8 @@ async def _sampler(ctx, flight: Flight, window_s: float, settle_s: float) -> Non
     pids = {f"agent-{p.agent_id}": ctx.agents[p.index].pid for p in ctx.plans}
     pids["sitl"] = ctx.sitl.pid
     c0, w0 = procstat.machine_cpu_s(), time.monotonic()
+    first_agent = pids[f"agent-{ctx.plans[0].agent_id}"]
+    threads0 = procstat.thread_cpu(first_agent)
     end = time.monotonic() + window_s
     while time.monotonic() < end:
         for name, pid in pids.items():
@@ -102,6 +105,8 @@ async def _sampler(ctx, flight: Flight, window_s: float, settle_s: float) -> Non
             if s is not None:
                 flight.proc.setdefault(name, []).append(s)
         await asyncio.sleep(1.0)
+    threads1 = procstat.thread_cpu(first_agent)
+    flight.agent_threads = procstat.thread_cpu_share(threads0, threads1, time.monotonic() - w0, first_agent)
     flight.machine_cpu = (c0, procstat.machine_cpu_s(), time.monotonic() - w0)
 
 
@@ -424,6 +429,9 @@ def run(ctx) -> BenchmarkResult:
         ("start-up to first setpoint (own time, without the wait for start)", f"{key}.startup_to_first_setpoint_s", "median,max"),
         ("launch to all agents waiting for start", f"{key}.launch_to_all_ready_s", "value"),
     ]
+    if main.agent_threads:
+        result.profile.append(f"== CPU by thread of one agent in the {n_main}-agent flight (% of a core, /proc) ==")
+        result.profile.extend(f"{pct:6.2f} %  {name}" for name, pct in main.agent_threads[:10])
     for name, lines in main.profiles.items():
         result.profile.append(f"== py-spy, {name}, {n_main}-agent flight ==")
         result.profile.extend(lines)

@@ -57,3 +57,36 @@ def machine_cpu_s() -> float:
     first = Path("/proc/stat").read_text().splitlines()[0].split()
     user, nice, system, _idle, _iowait, irq, softirq, steal = (int(x) for x in first[1:9])
     return (user + nice + system + irq + softirq + steal) / _CLK_TCK
+
+
+def thread_cpu(pid: int) -> dict[int, tuple[str, float]]:
+    """{thread id: (thread name, CPU seconds so far)} of every thread of a process."""
+    out: dict[int, tuple[str, float]] = {}
+    base = Path(f"/proc/{pid}/task")
+    try:
+        tids = [int(t) for t in os.listdir(base)]
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            stat = (base / str(tid) / "stat").read_text()
+        except OSError:
+            continue
+        name = stat[stat.index("(") + 1 : stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 2 :].split()
+        out[tid] = (name, (int(fields[11]) + int(fields[12])) / _CLK_TCK)
+    return out
+
+
+def thread_cpu_share(before: dict[int, tuple[str, float]], after: dict[int, tuple[str, float]],
+                     seconds: float, pid: int | None = None) -> list[tuple[str, float]]:
+    """CPU of each thread name between two snapshots [% of one core], largest first.
+    Threads of one name are summed (Zenoh names its pools: app, net, rx, tx, acc); Python
+    threads and MAVSDK's native threads all show as "python", so the main thread (tid = pid,
+    the asyncio loop) is listed on its own."""
+    share: dict[str, float] = {}
+    for tid, (name, cpu) in after.items():
+        prev = before.get(tid, (name, 0.0))[1]
+        label = "main thread (asyncio loop)" if tid == pid else f"{name} threads"
+        share[label] = share.get(label, 0.0) + 100.0 * (cpu - prev) / seconds
+    return sorted(share.items(), key=lambda kv: -kv[1])
