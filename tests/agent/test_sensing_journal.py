@@ -85,3 +85,41 @@ def test_target_not_located_while_the_centroid_is_off():
              for i in range(1, 6)]
     agent._journal_events(off + offsets[0] - offsets.mean(0), peers)
     assert not agent._located_logged
+
+
+class _RecordingFlight:
+    """Stand-in for the flight edge in a unit test of the mission's ending (no I/O)."""
+
+    def __init__(self):
+        self.calls = []
+        self.telemetry = SimpleNamespace(velocity=None, armed=True)
+
+    async def hold_mode(self):
+        self.calls.append("hold_mode")
+
+    async def land(self, timeout_s):
+        self.calls.append("land")
+
+    async def disarm(self):
+        self.calls.append("disarm")
+
+    def watchdog_zero(self, reason): pass
+    def watchdog_land(self, reason): pass
+
+
+@pytest.mark.parametrize("on_sigterm,expected", [("land", ["land", "disarm"]), ("hold", ["hold_mode"])])
+def test_sigterm_ending_follows_on_sigterm(on_sigterm, expected):
+    import asyncio
+
+    sc = load_scenario(SCENARIO)
+    cfg = parse_drone_config({
+        "agent": {"id": 1, "slot": 0}, "swarm": {"name": "j"}, "scenario": str(SCENARIO),
+        "autopilot": {"url": "udpin://127.0.0.1:14540"}, "pose": {"source": "autopilot"},
+        "mesh": {"listen": ["tcp/127.0.0.1:7447"]}, "flight": {"altitude_m": 1.0},
+        "failsafe": {"on_sigterm": on_sigterm},
+    })
+    flight = _RecordingFlight()
+    agent = Agent(cfg, sc, flight, mesh=_Null(), pose=_Null())
+    agent.sigterm = True
+    assert asyncio.run(agent._finish(0, "SIGTERM")) == 0
+    assert flight.calls == expected
