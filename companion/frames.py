@@ -54,6 +54,7 @@ __all__ = [
     "world_quat_to_motive",
     "VisionPoseFRD",
     "pose_to_vision_frd",
+    "world_velocity_to_body_frd",
     "quat_to_euler_zyx",
     "euler_zyx_to_quat",
 ]
@@ -382,3 +383,13 @@ def pose_to_vision_frd(position_world, q_world: Quaternion) -> VisionPoseFRD:
     q = world_quat_to_ned(q_world.normalized())
     roll, pitch, yaw = quat_to_euler_zyx(q)
     return VisionPoseFRD((float(frd[0]), float(frd[1]), float(frd[2])), q, roll, pitch, yaw)
+
+
+def world_velocity_to_body_frd(v_world, q_world: Quaternion) -> np.ndarray:
+    """World velocity [m/s] -> the same velocity in the vehicle's FRD body axes [m/s]
+    (ODOMETRY with child_frame_id MAV_FRAME_BODY_FRD). q_world: FLU body -> world."""
+    v = np.asarray(v_world, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"velocity must be 3 finite numbers, got {v.tolist()}")
+    v_flu = q_world.normalized().rotation_matrix().T @ v
+    return v_flu * np.array([1.0, -1.0, -1.0])

@@ -215,3 +215,20 @@ def test_motive_to_vision_chain():
     vp = frames.pose_to_vision_frd(p_world, q_world)
     assert vp.position == pytest.approx((0.5, -0.3, -1.2))
     assert (vp.roll, vp.pitch, vp.yaw) == (pytest.approx(0, abs=1e-12),) * 3
+
+
+def test_world_velocity_to_body_frd():
+    # nose along world +y: moving along world +y is forward; moving along world +x is to the right
+    q = frames.euler_zyx_to_quat(0.0, 0.0, math.pi / 2)
+    assert np.allclose(frames.world_velocity_to_body_frd([0.0, 1.0, 0.0], q), [1.0, 0.0, 0.0])
+    assert np.allclose(frames.world_velocity_to_body_frd([1.0, 0.0, 0.0], q), [0.0, 1.0, 0.0])
+    assert np.allclose(frames.world_velocity_to_body_frd([0.0, 0.0, 1.0], q), [0.0, 0.0, -1.0])
+    with pytest.raises(ValueError):
+        frames.world_velocity_to_body_frd([math.nan, 0, 0], q)
+
+
+@given(unit_quats(), vec3)
+def test_body_frd_velocity_consistent_with_ned_attitude(q, v):
+    # the FRD body velocity, rotated by the NED attitude, is the NED velocity
+    v_body = frames.world_velocity_to_body_frd(v, q)
+    assert np.allclose(frames.world_quat_to_ned(q).rotate(v_body), frames.world_velocity_to_ned(v), atol=1e-6)
