@@ -152,6 +152,11 @@ def test_stubborn_children_and_their_grandchildren_are_killed(tmp_path):
         await sup.stop_all()
         assert time.monotonic() - t0 < 5
         assert child.returncode == -signal.SIGKILL
+        # the grandchild got its SIGKILL too; give the kernel a moment to finish it
+        for _ in range(50):
+            if not _group_exists(child.pid):
+                break
+            await asyncio.sleep(0.05)
         assert not _group_exists(child.pid)
 
     asyncio.run(main())

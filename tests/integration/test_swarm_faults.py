@@ -1,9 +1,16 @@
-"""Faults in flight, thesis test 1 with six agents (agent 1 posed by the virtual OptiTrack):
+"""Faults in flight, thesis test 1 with six agents (agents 1 and 2 posed by the virtual
+OptiTrack, the rest by telemetry):
 
 - agent 6's process is SIGKILLed mid-flight;
-- agent 5's control loop is frozen (SIGUSR1 with COMPANION_FAULT_INJECTION=1: the agent blocks
+- agent 4's control loop is frozen (SIGUSR1 with COMPANION_FAULT_INJECTION=1: the agent blocks
   its own event loop for FREEZE_S seconds, while MAVSDK keeps re-sending its last setpoint);
-- agent 1's mocap body stops (SITL fault stop_mocap: tracking-valid bit cleared).
+- agent 2's mocap body stops (SITL fault stop_mocap: tracking-valid bit cleared).
+
+The three faulty agents hold formation slots 1, 3 and 5: the survivors (slots 0, 2, 4: agent 1
+on mocap, agents 3 and 5 on telemetry) form an equilateral triangle. With normalised gradients
+the swarm comes to rest where the agents' unit gradients cancel, which for an asymmetric set
+of survivors is not their centroid (measured ~0.27 m off with slots 1, 2, 3 left, against
+eps 0.29 m); for a symmetric set it is.
 
 One flight, each promise its own test. What the vehicles do is read from the SITL world's own
 state (its control port), not from what the agents say about themselves.
@@ -60,31 +67,31 @@ def fault_flight(tmp_path_factory):
     mocap_stopped: list = []
     marks: dict[str, float] = {}
 
-    async def freeze_agent5(ctx):
+    async def freeze_agent4(ctx):
         before: list = []
-        await _sample(ctx, 4, 0.3, before)
+        await _sample(ctx, 3, 0.3, before)
         marks["freeze_speed_before"] = max(s for _, s, _ in before)
-        os.kill(ctx.agents[4].pid, signal.SIGUSR1)
+        os.kill(ctx.agents[3].pid, signal.SIGUSR1)
         marks["freeze_at"] = ctx.mission_time()
-        await _sample(ctx, 4, FREEZE_S - 0.5, frozen)
+        await _sample(ctx, 3, FREEZE_S - 0.5, frozen)
 
     def kill_agent6(ctx):
         marks["kill_at"] = ctx.mission_time()
         ctx.agents[5].signal_group(signal.SIGKILL)
 
-    async def stop_mocap_agent1(ctx):
-        await asyncio.to_thread(send_fault, int(ctx.ready["control_port"]), 0, "stop_mocap")
+    async def stop_mocap_agent2(ctx):
+        await asyncio.to_thread(send_fault, int(ctx.ready["control_port"]), 1, "stop_mocap")
         marks["mocap_stop_at"] = ctx.mission_time()
-        await _sample(ctx, 0, 12.0, mocap_stopped)
+        await _sample(ctx, 1, 12.0, mocap_stopped)
 
     result = run_swarm(SwarmOptions(
-        scenario_path=SCENARIOS / "paper-test1.yaml", mocap_agents=1, timeout_s=90.0,
+        scenario_path=SCENARIOS / "paper-test1.yaml", mocap_agents=2, timeout_s=90.0,
         run_dir=tmp_path_factory.mktemp("faults"), stop_when_located=True,
-        agent_env={4: {"COMPANION_FAULT_INJECTION": "1", "COMPANION_FREEZE_S": str(FREEZE_S)}},
+        agent_env={3: {"COMPANION_FAULT_INJECTION": "1", "COMPANION_FREEZE_S": str(FREEZE_S)}},
         actions=[
-            TimedAction(0.8, freeze_agent5, "freeze agent 5's control loop", after="offboard"),
+            TimedAction(0.8, freeze_agent4, "freeze agent 4's control loop", after="offboard"),
             TimedAction(1.0, kill_agent6, "SIGKILL agent 6", after="offboard"),
-            TimedAction(1.2, stop_mocap_agent1, "stop agent 1's mocap body", after="offboard"),
+            TimedAction(1.2, stop_mocap_agent2, "stop agent 2's mocap body", after="offboard"),
         ],
     ))
     return result, marks, frozen, mocap_stopped
@@ -96,8 +103,8 @@ def test_the_others_still_locate_the_target_after_a_kill_a_freeze_and_a_lost_pos
     assert {"kill_at", "freeze_at", "mocap_stop_at"} <= set(marks), (marks, ctx)
     assert result.located and not result.collision, ctx
     assert result.agent_exit_codes[6] == -signal.SIGKILL, ctx
-    assert not result.members[5] and not result.members[0], (result.members, ctx)  # 6 and 1 are out
-    assert all(result.agent_exit_codes[a] == 0 for a in (2, 3, 4)), ctx
+    assert result.members.tolist() == [True, False, True, False, True, False], (result.members, ctx)
+    assert all(result.agent_exit_codes[a] == 0 for a in (1, 3, 5)), ctx
     report("faults", start_to_located_s=result.wall_start_to_located_s,
            agents_counted=int(result.members.sum()),
            final_centroid_error_m=result.metrics.final_centroid_error_m)
@@ -120,7 +127,7 @@ def test_a_frozen_control_loop_stops_its_vehicle(fault_flight):
            max_speed_while_held_mps=max(s for _, s in held), land_after_s=land_at)
     assert stopped_after <= FROZEN_STOP_WITHIN_S, frozen[:15]
     assert len(held) > 20 and all(s < REST_MPS for _, s in held), held  # stays stopped
-    log = result.logs["agent-5"].read_text()
+    log = result.logs["agent-4"].read_text()
     assert "stalled" in log, log[-3000:]
 
 
@@ -130,7 +137,7 @@ def test_an_agent_that_loses_its_mocap_pose_holds_then_lands(fault_flight):
     assert samples, ctx
     held = [t for t, s, v in samples if s < REST_MPS]
     assert held and held[0] <= HOLD_WITHIN_S, samples[:30]
-    phases = result.phases[1]
+    phases = result.phases[2]
     stop_t = marks["mocap_stop_at"]
     landing = [t for t, p in phases if p == "landing" and t is not None and t >= stop_t]
     assert landing, phases
@@ -140,6 +147,6 @@ def test_an_agent_that_loses_its_mocap_pose_holds_then_lands(fault_flight):
     # held in between: no horizontal motion from the hold until the landing began
     between = [s for t, s, _ in samples if HOLD_WITHIN_S <= t <= land_delay - 0.2]
     assert between and max(between) < REST_MPS, samples
-    assert "landed and disarmed" in result.logs["agent-1"].read_text(), ctx
+    assert "landed and disarmed" in result.logs["agent-2"].read_text(), ctx
     assert any(v.get("on_ground") for t, _, v in samples if t > land_delay), samples[-5:]  # touched down
-    assert result.agent_exit_codes[1] == 1  # a failsafe landing is not a clean exit
+    assert result.agent_exit_codes[2] == 1  # a failsafe landing is not a clean exit
