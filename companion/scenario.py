@@ -93,7 +93,11 @@ DEFAULTS: dict[str, Any] = {
     "memory": 5,  # own past samples in the least squares (2.2.1; Table 2 "num saved")
     "min_sample_spacing": 0.05,  # store a new own sample only after moving this far [m]
     "normalisation": {
-        "strategy": "selective",  # 2.2.2: selective | always | never | saturate (g/max(|g|,t))
+        # saturate = g / max(|g|, t): 2.2.2's intent made continuous. The printed selective rule
+        # (g/|g| above t, g below) leaves shape [16] and some test-1 trials moving for ever
+        # (test 1, 1000 trials at rest: selective 994, saturate 1000; lab-0: 0/10 vs 10/10), so
+        # it is the default by the numbers (DESIGN section 2). selective | always | never | saturate
+        "strategy": "saturate",
         "threshold": 0.1,
     },
     "avoidance": {
