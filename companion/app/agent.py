@@ -174,16 +174,24 @@ class Agent:
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
         self._install_signals(loop)
-        self.mesh.open()
-        self.pose.open()
+        try:
+            self.mesh.open()
+            self.pose.open()
+        except Exception as e:  # before the autopilot is touched: say why, exit 1
+            self.say(f"cannot start: {e}", logging.ERROR)
+            with contextlib.suppress(Exception):
+                self.mesh.close()
+            return 1
         self.watchdog.start()
         control = asyncio.create_task(self._control_loop(), name="control")
         mission = asyncio.create_task(self._mission(), name="mission")
         tasks = {control, mission}
+        finished: set[asyncio.Task] = set()
         try:
             while True:
-                watched = tasks | set(self.flight.telemetry_tasks())
-                done, _ = await asyncio.wait(watched, return_when=asyncio.FIRST_COMPLETED)
+                # re-read every half second: the telemetry followers appear once connected
+                watched = (tasks | set(self.flight.telemetry_tasks())) - finished
+                done, _ = await asyncio.wait(watched, timeout=0.5, return_when=asyncio.FIRST_COMPLETED)
                 if mission in done:
                     break
                 broken = [t for t in done if not t.cancelled() and (t.exception() is not None or t is control)]
@@ -196,7 +204,7 @@ class Agent:
                     self.exit_code = 1
                     await self._emergency_land()
                     break
-                tasks -= done
+                finished |= done
             if mission.done() and not mission.cancelled():
                 exc = mission.exception()
                 if exc is None:
@@ -373,6 +381,7 @@ class Agent:
 
     async def _emergency_land(self) -> None:
         """After an internal error: zero velocity, then land; never raises."""
+        self.watchdog.disarm()  # the control loop may be gone: landing is explicit from here
         with contextlib.suppress(Exception):
             self.flight.hold_velocity()
         if self.phase in (Phase.OFFBOARD, Phase.TAKEOFF) or getattr(self.flight.telemetry, "armed", False):

@@ -150,3 +150,25 @@ def test_companion_run_check_accepts_a_good_config(tmp_path):
                           capture_output=True, text=True, timeout=60, start_new_session=True)
     assert proc.returncode == 0, proc.stderr
     assert "ok: agent 1" in proc.stdout
+
+
+def test_mesh_endpoint_in_use_exits_1_before_touching_the_autopilot(tmp_path):
+    import socket
+
+    busy = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    busy.bind(("127.0.0.1", 0))
+    busy.listen(1)
+    vehicle = _udp_listener()
+    try:
+        text = GOOD.replace("udpin://127.0.0.1:14540", f"udpout://127.0.0.1:{vehicle.getsockname()[1]}")
+        text = text.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{busy.getsockname()[1]}")
+        path = write(tmp_path, text)
+        proc = subprocess.run([sys.executable, "-m", "companion", "run", "--config", str(path)],
+                              capture_output=True, text=True, timeout=60, start_new_session=True)
+        assert proc.returncode == 1
+        assert "cannot start" in proc.stdout and "mesh" in proc.stdout
+        with pytest.raises(socket.timeout):
+            vehicle.recvfrom(2048)
+    finally:
+        busy.close()
+        vehicle.close()
