@@ -44,7 +44,10 @@ class MeshObserver:
             if self._last_seen.get(aid) != (st.boot, st.seq):
                 self._last_seen[aid] = (st.boot, st.seq)
                 rate.add(peer.received_at, st.seq)
-            modes = " ".join(f"{oid}:{mode}" for oid, mode in st.modes)
+            # obstacle id:mode per obstacle in its table; agents that do not share their
+            # table still say whether they are avoiding
+            modes = " ".join(f"{oid}:{mode}" for oid, mode in st.modes) or (
+                "avoiding" if st.avoiding else "")
             out[aid] = ObservedState(
                 agent_id=aid, received_at=peer.received_at, seq=st.seq,
                 position=(float(st.position[0]), float(st.position[1])),
