@@ -72,7 +72,7 @@ class Output:
 class SoloFlight:
     def __init__(self, tmp: Path, *, on_sigterm: str = "land", extra_env: dict[str, str] | None = None,
                  pose: str = "autopilot", members: tuple[int, ...] = (1,), scenario: str = SOLO_SCENARIO,
-                 failsafe: str = "", barrier_timeout_s: float = 20) -> None:
+                 failsafe: str = "", barrier_timeout_s: float = 20, vision_only: bool = False) -> None:
         from companion.swarm.ports import PortAllocator
 
         self.tmp = tmp
@@ -87,6 +87,8 @@ class SoloFlight:
                 "--control-port", str(self.control_port),
                 # quicker climb, landing and disarm than PX4's defaults: the suite's time budget
                 "--param", "MPC_TKO_SPEED=3", "--param", "MPC_LAND_SPEED=2", "--param", "COM_DISARM_LAND=0.3"]
+        if vision_only:   # the vehicle's EKF has no position but the vision estimates we forward
+            argv += ["--position-source", "vision"]
         if pose == "mocap":
             argv += ["--natnet", "--natnet-unicast", "--natnet-command-port", str(natnet_cmd),
                      "--natnet-data-port", str(natnet_data)]

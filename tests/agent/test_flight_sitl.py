@@ -76,7 +76,10 @@ def test_arms_takes_off_flies_offboard_and_lands_on_mission_land(flight):
 
 
 def test_sigterm_lands_before_exit(flight):
-    f = flight()
+    """Flown as a physical lab drone is: pose from the (virtual) OptiTrack, forwarded to the
+    autopilot as vision, and the vehicle's EKF has no other position source (so it could not
+    arm or take off if the forwarding did not work)."""
+    f = flight(pose="mocap", vision_only=True)
     _fly_until_moving(f)
     f.agent.send_signal(signal.SIGTERM)
     f.out.wait_for("SIGTERM: land before exit", 5)
