@@ -238,14 +238,20 @@ class Launcher:
         t_launch = time.monotonic()
         opts, res = self.opts, self.result
         base_scenario = load_scenario(opts.scenario_path)  # ConfigError -> caller, exit 2
+        count = opts.agents if opts.agents is not None else base_scenario.agents.count
+        if not 0 <= opts.mocap_agents <= count:
+            raise ConfigError(base_scenario.path, "agents.count",
+                              f"--mocap-agents {opts.mocap_agents} must be between 0 and {count}")
         run_dir = make_run_dir(opts, base_scenario.name)
         res.run_dir = run_dir
-        scenario, scenario_path = resize_scenario(base_scenario, opts.agents, run_dir)
+        try:
+            scenario, scenario_path = resize_scenario(base_scenario, opts.agents, run_dir)
+        except ConfigError:
+            if opts.run_dir is None and not any(run_dir.iterdir()):
+                run_dir.rmdir()  # leave no empty temporary directory behind a refusal
+            raise
         res.scenario = scenario
         n = scenario.agents.count
-        if not 0 <= opts.mocap_agents <= n:
-            raise ConfigError(scenario.path, "agents.count",
-                              f"--mocap-agents {opts.mocap_agents} must be between 0 and {n}")
         swarm_name = opts.swarm_name or f"sitl-{os.getpid()}-{int(time.time() * 1000) % 10**8}"
         ports = allocate_swarm_ports(n)
         self.sup.log_dir = run_dir / "logs"
