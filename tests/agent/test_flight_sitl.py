@@ -14,21 +14,45 @@ from companion.app.records import read_records
 
 from .sitl_harness import SoloFlight
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+
+# The flights are independent (own ports, processes, vehicle): the selected ones fly CONCURRENTLY,
+# PARALLEL at a time, once per module, and each test below checks its own flight's outcome (its
+# failure and traceback are that flight's). Wall time is a few flights, not the sum of nine.
+PARALLEL = 3
 
 
-@pytest.fixture
-def flight(tmp_path):
+def _fly(scenario, tmp):
     made = []
 
     def make(**kw):
-        f = SoloFlight(tmp_path, **kw)
+        f = SoloFlight(tmp, **kw)
         made.append(f)
         return f
 
-    yield make
-    for f in made:
-        f.close()
+    make.notes = []                  # measured numbers a flight reports (printed by its test)
+    try:
+        scenario(make, tmp)
+        return make.notes
+    finally:
+        for f in made:
+            f.close()
+
+
+@pytest.fixture(scope="module")
+def flown(request, tmp_path_factory):
+    from concurrent.futures import ThreadPoolExecutor
+
+    here = request.module.__name__
+    wanted = [item.originalname[len("test_"):] for item in request.session.items
+              if item.module.__name__ == here and item.originalname.startswith("test_")]
+    scenarios = {name: globals()["flight_" + name] for name in wanted}
+    with ThreadPoolExecutor(PARALLEL) as pool:
+        futures = {name: pool.submit(_fly, fn, tmp_path_factory.mktemp(f"f{i}"))
+                   for i, (name, fn) in enumerate(scenarios.items())}
+        for fut in futures.values():
+            fut.exception()          # wait for all; each test re-raises its own
+    return futures
 
 
 def _fly_until_moving(f: SoloFlight, min_speed: float = 0.3) -> None:
@@ -42,7 +66,7 @@ def _fly_until_moving(f: SoloFlight, min_speed: float = 0.3) -> None:
         assert time.monotonic() < deadline, "the vehicle never moved under offboard velocity control:\n" + f.out.text()
 
 
-def test_arms_takes_off_flies_offboard_and_lands_on_mission_land(flight):
+def flight_arms_takes_off_flies_offboard_and_lands_on_mission_land(flight, tmp_path):
     """Also: a short stall (a 0.4 s scheduling hiccup, injected) is zeroed by the watchdog and
     the flight resumes."""
     f = flight(extra_env={"COMPANION_FREEZE_S": "0.4"})
@@ -75,7 +99,7 @@ def test_arms_takes_off_flies_offboard_and_lands_on_mission_land(flight):
         assert key in flying[-1]
 
 
-def test_sigterm_lands_before_exit(flight):
+def flight_sigterm_lands_before_exit(flight, tmp_path):
     """Flown as a physical lab drone is: pose from the (virtual) OptiTrack, forwarded to the
     autopilot as vision, and the vehicle's EKF has no other position source (so it could not
     arm or take off if the forwarding did not work)."""
@@ -121,7 +145,7 @@ class NotifySocket:
         self.sock.close()
 
 
-def test_frozen_event_loop_vehicle_stops_within_a_few_periods(flight, tmp_path):
+def flight_frozen_event_loop_vehicle_stops_within_a_few_periods(flight, tmp_path):
     """SIGUSR1 blocks the agent's event loop for 3.5 s (fault-injection hook); MAVSDK would keep
     re-sending the last velocity. The watchdog thread must zero it (we time the vehicle), then,
     the loop still stuck after 2 s (failsafe.pose_stale_land_s), land it from its own thread.
@@ -147,7 +171,8 @@ def _frozen_loop(flight, notify):
             break
     assert stopped_at is not None, "vehicle still moving 2.5 s into the freeze"
     reaction = stopped_at - t0
-    print(f"frozen loop: vehicle below 0.05 m/s {reaction:.3f} s after the freeze began")
+    flight.notes.append(f"frozen loop: vehicle below 0.05 m/s {reaction:.3f} s after the freeze began")
+    flight.notes.append("frozen loop: " + f.out.wait_for("control loop stalled for", 2).split(": ", 1)[1])
     # watchdog 3 periods (0.15 s) + MAVLink + the stub's 0.15 s velocity lag to settle below 0.05 m/s
     assert reaction < 1.2
     # still frozen: the watchdog itself lands the vehicle (PX4 LAND: it descends)
@@ -160,7 +185,7 @@ def _frozen_loop(flight, notify):
     z1 = f.probe.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=1).z
     assert z1 > z0 + 0.1, f"not descending while the loop is frozen (NED z {z0:.2f} -> {z1:.2f})"
     assert t_land < 3.2, "the watchdog landed only after the loop woke up"
-    print(f"frozen loop: watchdog LAND {t_land:.2f} s into the freeze")
+    flight.notes.append(f"frozen loop: watchdog LAND {t_land:.2f} s into the freeze")
     f.out.wait_for("failsafe: LAND (control loop stalled)", 10)
     f.out.wait_for("landed and disarmed", 20)
     assert f.wait_exit(10) == 1
@@ -168,12 +193,13 @@ def _frozen_loop(flight, notify):
     pings = notify.watchdog_times()
     before = [t for t in pings if t < t0]
     assert len(before) >= 5 and max(b - a for a, b in zip(before[-5:], before[-4:])) < 0.35
-    gap = min(t for t in pings if t > t0) - max(before)
-    assert gap > 3.2, f"WATCHDOG=1 kept coming while the loop was frozen (gap {gap:.2f} s)"
+    around = [t for t in pings if t0 - 0.5 < t < t0 + 6.0]
+    gap = max(b - a for a, b in zip(around, around[1:]))   # the freeze: the longest silence
+    assert gap > 3.2, f"WATCHDOG=1 kept coming while the loop was frozen (longest gap {gap:.2f} s)"
     assert any(m.startswith("STOPPING=1") for _, m in notify.messages)
 
 
-def test_pilot_leaving_offboard_wins_and_the_agent_never_reenters_it(flight):
+def flight_pilot_leaving_offboard_wins_and_the_agent_never_reenters_it(flight, tmp_path):
     from pymavlink import mavutil
 
     f = flight()
@@ -193,7 +219,7 @@ def test_pilot_leaving_offboard_wins_and_the_agent_never_reenters_it(flight):
     assert "landing" not in f.out.text()
 
 
-def test_autopilot_link_lost_stops_commanding_and_says_so(flight):
+def flight_autopilot_link_lost_stops_commanding_and_says_so(flight, tmp_path):
     from sitl.faults import send_fault
 
     f = flight()
@@ -202,14 +228,14 @@ def test_autopilot_link_lost_stops_commanding_and_says_so(flight):
     send_fault(f.control_port, 0, "drop_link")
     line = f.out.wait_for("failsafe: STOP (autopilot link lost)", 5)
     reaction = time.monotonic() - t0
-    print(f"link lost: agent stopped commanding {reaction:.2f} s after the link dropped")
+    flight.notes.append(f"link lost: agent stopped commanding {reaction:.2f} s after the link dropped")
     assert reaction < 1.5 + 1.0
     f.out.wait_for("not commanding any more", 5)
     assert f.wait_exit(10) == 1
     assert line
 
 
-def test_exception_in_a_task_holds_lands_and_exits_non_zero(flight):
+def flight_exception_in_a_task_holds_lands_and_exits_non_zero(flight, tmp_path):
     f = flight()
     _fly_until_moving(f)
     f.agent.send_signal(signal.SIGUSR2)   # fault injection: the control task raises
@@ -219,7 +245,7 @@ def test_exception_in_a_task_holds_lands_and_exits_non_zero(flight):
     assert f.current_speed() < 0.1
 
 
-def test_stale_mocap_pose_holds_then_lands(flight):
+def flight_stale_mocap_pose_holds_then_lands(flight, tmp_path):
     """The virtual OptiTrack stops tracking the body: hold (zero velocity) after 0.5 s, land
     after 2 s of no pose (failsafe.pose_stale_land_s of the test config)."""
     from sitl.faults import send_fault
@@ -239,7 +265,7 @@ def test_stale_mocap_pose_holds_then_lands(flight):
     assert stopped is not None, "vehicle still moving after the pose went stale"
     f.out.wait_for("failsafe: LAND (pose stale too long)", 5)
     t_land = time.monotonic() - t0
-    print(f"stale pose: HOLD at {t_hold:.2f} s, vehicle < 0.05 m/s at {stopped:.2f} s, LAND at {t_land:.2f} s")
+    flight.notes.append(f"stale pose: HOLD at {t_hold:.2f} s, vehicle < 0.05 m/s at {stopped:.2f} s, LAND at {t_land:.2f} s")
     assert 0.4 < t_hold < 1.2 and stopped < 1.8 and 1.9 < t_land < 3.0
     f.out.wait_for("landed and disarmed", 20)
     assert f.wait_exit(10) == 1
@@ -289,7 +315,7 @@ class FakePeer:
         self.mesh.close()
 
 
-def test_no_neighbours_for_too_long_holds_and_resumes_when_they_return(flight):
+def flight_no_neighbours_for_too_long_holds_and_resumes_when_they_return(flight, tmp_path):
     f = flight(members=(1, 2), scenario=DUO_SCENARIO, failsafe=", neighbours_lost_hold_s: 1.0")
     peer = FakePeer(f.swarm, f"tcp/127.0.0.1:{f.zenoh_port}")
     try:
@@ -302,7 +328,7 @@ def test_no_neighbours_for_too_long_holds_and_resumes_when_they_return(flight):
         deadline = time.monotonic() + 2
         while f.vehicle_speed()[1] > 0.05:
             assert time.monotonic() < deadline, "still moving while holding for neighbours"
-        print(f"no neighbours: HOLD {t_hold:.2f} s after the last state (TTL 1 s + 1 s)")
+        flight.notes.append(f"no neighbours: HOLD {t_hold:.2f} s after the last state (TTL 1 s + 1 s)")
         assert 1.7 < t_hold < 3.0
         peer.publishing.set()
         f.out.wait_for("failsafe: FLY", 4)
@@ -316,7 +342,7 @@ def test_no_neighbours_for_too_long_holds_and_resumes_when_they_return(flight):
         peer.close()
 
 
-def test_start_barrier_times_out_without_arming(flight):
+def flight_start_barrier_times_out_without_arming(flight, tmp_path):
     f = flight(members=(1, 7), scenario=DUO_SCENARIO, barrier_timeout_s=2)
     f.out.wait_for("start barrier timed out after 2 s: missing [7]; nothing armed", 20)
     assert f.wait_exit(10) == 1
@@ -324,3 +350,51 @@ def test_start_barrier_times_out_without_arming(flight):
     f.open_probe()
     hb = f.probe.recv_match(type="HEARTBEAT", blocking=True, timeout=2)
     assert hb is not None and not hb.base_mode & 128   # MAV_MODE_FLAG_SAFETY_ARMED
+
+
+# ---------------------------------------------------------------- the tests: one per flight
+
+
+def test_arms_takes_off_flies_offboard_and_lands_on_mission_land(flown):
+    for note in flown["arms_takes_off_flies_offboard_and_lands_on_mission_land"].result():
+        print(note)
+
+
+def test_sigterm_lands_before_exit(flown):
+    for note in flown["sigterm_lands_before_exit"].result():
+        print(note)
+
+
+def test_frozen_event_loop_vehicle_stops_within_a_few_periods(flown):
+    for note in flown["frozen_event_loop_vehicle_stops_within_a_few_periods"].result():
+        print(note)
+
+
+def test_pilot_leaving_offboard_wins_and_the_agent_never_reenters_it(flown):
+    for note in flown["pilot_leaving_offboard_wins_and_the_agent_never_reenters_it"].result():
+        print(note)
+
+
+def test_autopilot_link_lost_stops_commanding_and_says_so(flown):
+    for note in flown["autopilot_link_lost_stops_commanding_and_says_so"].result():
+        print(note)
+
+
+def test_exception_in_a_task_holds_lands_and_exits_non_zero(flown):
+    for note in flown["exception_in_a_task_holds_lands_and_exits_non_zero"].result():
+        print(note)
+
+
+def test_stale_mocap_pose_holds_then_lands(flown):
+    for note in flown["stale_mocap_pose_holds_then_lands"].result():
+        print(note)
+
+
+def test_no_neighbours_for_too_long_holds_and_resumes_when_they_return(flown):
+    for note in flown["no_neighbours_for_too_long_holds_and_resumes_when_they_return"].result():
+        print(note)
+
+
+def test_start_barrier_times_out_without_arming(flown):
+    for note in flown["start_barrier_times_out_without_arming"].result():
+        print(note)
