@@ -58,6 +58,10 @@ class AgentCommand:
     in_keepout: bool = False
 
 
+_NO_OBSTACLES = np.zeros((0, 2))
+_NO_OBSTACLES.flags.writeable = False
+
+
 class AgentController:
     """Stateful controller of the agent in formation ``slot``.
 
@@ -81,7 +85,36 @@ class AgentController:
         self._table: dict[int, tuple[int, float, float]] = {}  # id -> (mode, cos, sin)
         self._F = np.ascontiguousarray(off.T)  # (2, N), static formation
         self._F_nb = self._F[:, :, None]
+        self._F_own = self._F[:, self.slot:self.slot + 1]
+        # neighbour rows padded to the whole formation, in slot order (the simulator's layout),
+        # reused tick after tick: only the rows of the neighbours heard are rewritten
+        self._nb = np.zeros((3, self.n, 1))
+        self._mask = np.zeros((self.n, 1))
+        self._slots_key: bytes | None = None  # slots of the last tick (validated), as bytes
+        self._slots_index = None  # their index into the slot axis: a slice when contiguous
+        # the obstacle ids of the last tick and the entries the law returned for them
+        self._ids: list[int] | None = None
+        self._ids_distinct = False
+        self._last_mode = self._last_frame = None
         self.last: StepResult | None = None
+
+    def _set_slots(self, slots: np.ndarray) -> None:
+        """Validate a new set of neighbour slots and lay the padded buffers out for it."""
+        n, k = self.n, slots.shape[0]
+        if k:
+            if (not np.issubdtype(slots.dtype, np.integer) or slots.min() < 0 or slots.max() >= n
+                    or (slots == self.slot).any() or len(set(slots.tolist())) != k):
+                raise ValueError(f"neighbours: slots {slots.tolist()} must be distinct, in 0..{n - 1}, "
+                                 f"and not the own slot {self.slot}")
+        self._nb[:] = 0.0
+        self._mask[:] = 0.0
+        first = int(slots[0]) if k else 0
+        if k and np.array_equal(slots, np.arange(first, first + k)):
+            at = slice(first, first + k)  # the usual case: a plain view, cheaper than fancy indexing
+        else:
+            at = slots.astype(np.intp)
+        self._mask[at, 0] = 1.0
+        self._slots_index = at
 
     @property
     def mode_table(self) -> dict[int, tuple[int, float, float]]:
@@ -102,69 +135,78 @@ class AgentController:
         malformed input (never commands a NaN).
         """
         pos = np.asarray(position, dtype=float).reshape(-1)
-        if pos.shape != (2,) or not np.isfinite(pos).all():
+        if pos.shape != (2,) or not (math.isfinite(pos[0]) and math.isfinite(pos[1])):
             raise ValueError(f"position must be 2 finite numbers [m], got {position!r}")
         J = float(signal)
         if not math.isfinite(J):
             raise ValueError(f"signal must be finite, got {signal!r}")
         if boundary_on is None:
             boundary_on = self.params.safety.boundary_enabled
-        n = self.n
         nb_pos = np.asarray(neighbours.positions, dtype=float).reshape(-1, 2)
         nb_sig = np.asarray(neighbours.signal, dtype=float).reshape(-1)
         slots = np.asarray(neighbours.slots).reshape(-1)
         k = nb_pos.shape[0]
         if nb_sig.shape[0] != k or slots.shape[0] != k:
             raise ValueError(f"neighbours: {k} positions, {nb_sig.shape[0]} signals, {slots.shape[0]} slots")
-        # neighbour rows padded to the whole formation, in slot order (the simulator's layout)
-        nb = np.zeros((3, n, 1))
-        mask = np.zeros((n, 1))
+        nb, mask = self._nb, self._mask
+        key = slots.tobytes() + slots.dtype.str.encode()
+        if key != self._slots_key:
+            self._set_slots(slots)
+            self._slots_key = key
         if k:
-            if not (np.isfinite(nb_pos).all() and np.isfinite(nb_sig).all()):
+            at = self._slots_index
+            nb[:2, at, 0] = nb_pos.T
+            nb[2, at, 0] = nb_sig
+            if not np.isfinite(nb).all():
+                nb[:, at, 0] = 0.0  # leave the buffer clean for the next tick
                 raise ValueError("neighbours: non-finite position or signal")
-            if slots.min() < 0 or slots.max() >= n or (slots == self.slot).any() or len(set(slots.tolist())) != k:
-                raise ValueError(f"neighbours: slots {slots.tolist()} must be distinct, in 0..{n - 1}, "
-                                 f"and not the own slot {self.slot}")
-            nb[:2, slots, 0] = nb_pos.T
-            nb[2, slots, 0] = nb_sig
-            mask[slots, 0] = 1.0
         if self.params.omega == 0.0:
-            F, F_nb = self._F, self._F_nb
+            F_own, F_nb = self._F_own, self._F_nb
         else:
             F = rotated_offsets(self.offsets, self.params.omega, float(t)).T  # (2, N) at t, [24]
-            F_nb = F[:, :, None]
+            F_own, F_nb = F[:, self.slot:self.slot + 1], F[:, :, None]
         p1 = pos.reshape(2, 1)
         # obstacle table aligned with what is sensed now
         if obstacle_positions is None:
-            obs = np.zeros((0, 2))
+            obs = _NO_OBSTACLES
         else:
             obs = np.asarray(obstacle_positions, dtype=float).reshape(-1, 2)
         m = obs.shape[0]
-        ids = (list(range(m)) if obstacle_ids is None
-               else [int(i) for i in np.asarray(obstacle_ids).reshape(-1)])
+        if obstacle_ids is None:
+            ids = list(range(m))
+        else:
+            id_arr = np.asarray(obstacle_ids).reshape(-1)
+            ids = id_arr.tolist() if id_arr.dtype.kind in "iu" else [int(i) for i in id_arr]
         if len(ids) != m:
             raise ValueError(f"{m} obstacle positions but {len(ids)} ids")
-        if m and not np.isfinite(obs).all():
+        if m and not all(map(math.isfinite, obs.ravel().tolist())):
             raise ValueError("obstacle_positions must be finite")
-        table = self._table
-        ob_mode = np.zeros((m, 1), dtype=np.int8)
-        ob_frame = np.zeros((2, m, 1))
-        ob_frame[0] = 1.0
-        for j, i in enumerate(ids):
-            e = table.get(i)
-            if e is not None:
-                ob_mode[j, 0] = e[0]
-                ob_frame[0, j, 0] = e[1]
-                ob_frame[1, j, 0] = e[2]
+        if ids == self._ids and self._ids_distinct:
+            # the same obstacles as last tick: last tick's entries are the table, row for row
+            # (deleted ones are mode 0 with frame (1, 0), as the table gives for a missing id)
+            ob_mode, ob_frame = self._last_mode, self._last_frame
+        else:
+            table = self._table
+            ob_mode = np.zeros((m, 1), dtype=np.int8)
+            ob_frame = np.zeros((2, m, 1))
+            ob_frame[0] = 1.0
+            for j, i in enumerate(ids):
+                e = table.get(i)
+                if e is not None:
+                    ob_mode[j, 0] = e[0]
+                    ob_frame[0, j, 0] = e[1]
+                    ob_frame[1, j, 0] = e[2]
         ob_rel = p1[:, None] - obs.T[:, :, None]  # (2, M, 1)
-        r = self._law.step(self._state, p1, np.array([J]), F[:, self.slot:self.slot + 1], nb, mask,
+        r = self._law.step(self._state, p1, np.array([J]), F_own, nb, mask,
                            F_nb, ob_rel, ob_mode, ob_frame, boundary_on,
                            None if u_extra is None else np.asarray(u_extra, dtype=float).reshape(2, 1))
         self.last = r
         modes = r.mode[:, 0].tolist()
-        cs = r.frame[0, :, 0].tolist()
-        sn = r.frame[1, :, 0].tolist()
+        cs, sn = r.frame[:, :, 0].tolist()
         self._table = {i: (q, c, s) for i, q, c, s in zip(ids, modes, cs, sn) if q != 0}
+        if ids != self._ids:
+            self._ids, self._ids_distinct = ids, len(set(ids)) == m
+        self._last_mode, self._last_frame = r.mode, r.frame
         v = r.v[:, 0]
         return AgentCommand(
             velocity=v,

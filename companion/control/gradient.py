@@ -20,7 +20,7 @@ def ls_moments(rows: np.ndarray, weight: np.ndarray, nbatch: int) -> np.ndarray:
     dx, dy, db = rows[0], rows[1], rows[2]
     wx = dx * weight
     wy = dy * weight
-    prod = np.empty((5,) + np.broadcast_shapes(wx.shape, dx.shape))
+    prod = np.empty((5,) + wx.shape)  # wx = dx * weight already has the broadcast shape
     np.multiply(wx, dx, out=prod[0])
     np.multiply(wx, dy, out=prod[1])
     np.multiply(wy, dy, out=prod[2])
@@ -44,7 +44,9 @@ def solve_moments(S: np.ndarray, degeneracy_tol: float):
     np.multiply(c * p - b * q, inv, out=g[0])
     np.multiply(a * q - b * p, inv, out=g[1])
     # A finite but absurd signal (|J| ~ 1e300) could still overflow: never hand on a non-finite.
-    if not np.isfinite(g).all():
+    # (The sum is finite whenever every element is: one reduction instead of two; a sum that
+    # overflows only sends finite g through the exact check below, which keeps it.)
+    if not np.isfinite(g.sum()):
         ok = np.isfinite(g).all(axis=0)
         g = np.where(ok, g, 0.0)
         valid = valid & ok
@@ -104,7 +106,16 @@ class SampleMemory:
         since its newest sample (or has none yet). Returns the mask of elements that stored."""
         d = own[:2] - self.last
         store = ~self.has_last | (d[0] * d[0] + d[1] * d[1] >= min_spacing * min_spacing)
-        if self.size == 0 or not store.any():
+        if self.size == 0 or not np.count_nonzero(store):
+            return store
+        if store.size == 1:  # one agent (flight's batch of one): plain indexing, same writes
+            at = (0,) * store.ndim
+            h = int(self.head[at])
+            self.data[(slice(None), h) + at] = own[(slice(None),) + at]
+            self.used[(h,) + at] = 1.0
+            self.last[(slice(None),) + at] = own[(slice(0, 2),) + at]
+            self.has_last[at] = True
+            self.head[at] = (h + 1) % self.size
             return store
         sel = np.flatnonzero(store)
         slot = self.head.reshape(-1)[sel]

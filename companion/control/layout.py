@@ -15,6 +15,8 @@ ends up innermost, as it does for a batch of one).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -23,9 +25,6 @@ def sum_items(x: np.ndarray, nbatch: int) -> np.ndarray:
     axis = x.ndim - nbatch - 1
     if x.shape[axis] == 0:
         return np.zeros(x.shape[:axis] + x.shape[axis + 1:])
-    trailing = 1
-    for n in x.shape[axis + 1:]:
-        trailing *= n
-    if trailing < 8:
+    if math.prod(x.shape[axis + 1:]) < 8:
         return np.add.accumulate(x, axis=axis).take(-1, axis=axis)
     return np.add.reduce(x, axis=axis)

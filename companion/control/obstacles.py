@@ -136,6 +136,10 @@ class AvoidanceResult:
     eta: np.ndarray  # algorithm 2's repulsion (2, *b) [m/s], world frame
 
 
+_UNIT_X = np.array([1.0, 0.0])
+_UNIT_X.flags.writeable = False
+
+
 def _unit_frames(shape):
     f = np.zeros(shape)
     f[0] = 1.0
@@ -159,14 +163,14 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
     """
     nbatch = J.ndim
     is_sensed = sensed(rel, kappa)
-    if not is_sensed.any():  # nothing in view anywhere: every entry is deleted, nothing to do
+    if not np.count_nonzero(is_sensed):  # nothing in view anywhere: every entry is deleted, nothing to do
         z = np.zeros(mode.shape)
         return AvoidanceResult(mode=np.zeros(mode.shape, np.int8), frame=_unit_frames(frame.shape),
                                barrier=z, in_box=np.zeros(mode.shape, bool),
                                barrier_sum=np.zeros(J.shape), avoiding=np.zeros(J.shape, bool),
                                eta=np.zeros((2,) + J.shape))
     is_new = is_sensed & (mode == 0)
-    if is_new.any():
+    if np.count_nonzero(is_new):
         frame = np.where(is_new, detection_frame(rel, g_prev, gvalid_prev), frame)
     geo = box_geometry(rel, frame, h, x_end)
     B12 = barrier(geo.z, J if scale_by_signal else None)  # (2, M, *b)
@@ -175,7 +179,7 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
     B = B12[0] * m1 + B12[1] * (new_mode == 2)  # exact: one factor is 1, the other 0
     b_sum = sum_items(B, nbatch)
     avoiding = (B < 0.0).any(axis=0) if B.shape[0] else np.zeros(J.shape, bool)
-    if want_repulsion and B.shape[0] and avoiding.any():
+    if want_repulsion and B.shape[0] and np.count_nonzero(avoiding):
         m2 = ~m1
         seg = np.where(m1, geo.seg[0], geo.seg[1])
         # vector from the nearest barrier point to the agent, box frame
@@ -206,6 +210,7 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
     else:
         eta = np.zeros((2,) + J.shape)
     keep = new_mode != 0
-    frame = np.where(keep, frame, np.array([1.0, 0.0]).reshape((2,) + (1,) * (frame.ndim - 1)))
+    if np.count_nonzero(keep) != keep.size:  # deleted entries get the unit frame back
+        frame = np.where(keep, frame, _UNIT_X.reshape((2,) + (1,) * (frame.ndim - 1)))
     return AvoidanceResult(mode=new_mode, frame=frame, barrier=B, in_box=geo.in_box & keep,
                            barrier_sum=b_sum, avoiding=avoiding, eta=eta)
