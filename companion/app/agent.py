@@ -42,6 +42,8 @@ from companion.config import DroneConfig
 
 log = logging.getLogger("companion.agent")
 
+STATUS_PERIOD_S = 10.0   # loop health line in the journal and in `systemctl status`
+
 
 class Phase(str, enum.Enum):
     CONNECTING = "connecting"
@@ -157,6 +159,9 @@ class Agent:
         self._stall_land = False
         self._wd_interval = SystemdNotifier.watchdog_interval_s()
         self._wd_last = 0.0
+        self._status_t = time.monotonic()
+        self._status_ticks = 0
+        self.loop_hz: float | None = None
 
     # ------------------------------------------------------------------ journal
 
@@ -416,6 +421,22 @@ class Agent:
             compute = time.monotonic() - now
             self.stats.ticks += 1
             self.stats.max_compute_s = max(self.stats.max_compute_s, compute)
+            if now - self._status_t >= STATUS_PERIOD_S:
+                self._status(now)
+
+    def _status(self, now: float) -> None:
+        """Every STATUS_PERIOD_S: one journal line and systemd's STATUS (loop health at a glance)."""
+        dt = now - self._status_t
+        rate = (self.stats.ticks - self._status_ticks) / dt if dt > 0 else 0.0
+        text = (f"{self.phase.value}: loop {rate:.1f} Hz (target {self.cfg.rate_hz:g}), "
+                f"{self.stats.overruns} overruns, max tick {self.stats.max_compute_s * 1e3:.1f} ms, "
+                f"{len(self.mesh.peers()) if self.phase is not Phase.CONNECTING else 0} neighbours")
+        if self.phase is Phase.OFFBOARD:
+            log.info("%s", text)
+        self.notifier.status(text)
+        self.loop_hz = rate
+        self._status_t, self._status_ticks = now, self.stats.ticks
+        self.stats.max_compute_s = 0.0
 
     def _drain_commands(self) -> None:
         for cmd in self.mesh.poll_commands():

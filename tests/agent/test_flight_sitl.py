@@ -352,6 +352,35 @@ def flight_start_barrier_times_out_without_arming(flight, tmp_path):
     assert hb is not None and not hb.base_mode & 128   # MAV_MODE_FLAG_SAFETY_ARMED
 
 
+def _mission_cli(f: SoloFlight, kind: str):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "companion", "mission", kind, "--swarm", f.swarm,
+                           "--connect", f"tcp/127.0.0.1:{f.zenoh_port}", "--discover", "1.0", "--timeout", "5"],
+                          capture_output=True, text=True, timeout=30, start_new_session=True)
+
+
+def flight_mission_stop_holds_and_start_resumes(flight, tmp_path):
+    f = flight()
+    _fly_until_moving(f)
+    stop = _mission_cli(f, "stop")
+    assert stop.returncode == 0, stop.stdout + stop.stderr        # acknowledged by the agent
+    f.out.wait_for("failsafe: HOLD (stop requested)", 3)
+    deadline = time.monotonic() + 3
+    while f.current_speed() > 0.05:
+        assert time.monotonic() < deadline, "still moving after `companion mission stop`"
+    start = _mission_cli(f, "start")
+    assert start.returncode == 0, start.stdout + start.stderr
+    f.out.wait_for("swarm command start: resuming", 3)
+    deadline = time.monotonic() + 4
+    while f.vehicle_speed()[1] < 0.3:
+        assert time.monotonic() < deadline, "did not resume after `companion mission start`"
+    f.command("land")
+    f.out.wait_for("landed and disarmed", 20)
+    assert f.wait_exit(10) == 0
+
+
 # ---------------------------------------------------------------- the tests: one per flight
 
 
@@ -397,4 +426,9 @@ def test_no_neighbours_for_too_long_holds_and_resumes_when_they_return(flown):
 
 def test_start_barrier_times_out_without_arming(flown):
     for note in flown["start_barrier_times_out_without_arming"].result():
+        print(note)
+
+
+def test_mission_stop_holds_and_start_resumes(flown):
+    for note in flown["mission_stop_holds_and_start_resumes"].result():
         print(note)
