@@ -162,6 +162,7 @@ class Agent:
         self._status_t = time.monotonic()
         self._status_ticks = 0
         self.loop_hz: float | None = None
+        self._dt_avg: float | None = None
 
     # ------------------------------------------------------------------ journal
 
@@ -413,6 +414,9 @@ class Agent:
             next_t += period
             self.stats.last_dt_s = now - prev
             prev = now
+            if self.stats.ticks:   # published rate: 1 / (moving average of the tick interval)
+                self._dt_avg = self.stats.last_dt_s if self._dt_avg is None else 0.9 * self._dt_avg + 0.1 * self.stats.last_dt_s
+                self.loop_hz = 1.0 / self._dt_avg if self._dt_avg > 0 else None
             self.watchdog.beat()
             if self._wd_interval is not None and now - self._wd_last >= self._wd_interval:
                 self.notifier.watchdog()
@@ -434,7 +438,6 @@ class Agent:
         if self.phase is Phase.OFFBOARD:
             log.info("%s", text)
         self.notifier.status(text)
-        self.loop_hz = rate
         self._status_t, self._status_ticks = now, self.stats.ticks
         self.stats.max_compute_s = 0.0
 
@@ -562,6 +565,7 @@ class Agent:
             shared_signal=float(cmd.shared_signal if cmd is not None else J),
             avoiding=bool(cmd.avoiding) if cmd is not None else False,
             phase="holding" if self.phase is Phase.OFFBOARD and self.last_action is Action.HOLD else self.phase.value,
+            loop_hz=self.loop_hz,
         ))
 
     def _journal_events(self, p2: np.ndarray, peers) -> None:

@@ -45,7 +45,7 @@ class ZenohMeshPort:
             agent_id=s.agent_id, seq=self._seq, boot=self._boot,
             position=tuple(float(v) for v in s.position[:3]), velocity=tuple(float(v) for v in s.velocity[:3]),
             J=float(s.J), J_q=float(s.J_q), shared_signal=float(s.shared_signal), slot=int(s.slot),
-            avoiding=bool(s.avoiding), phase=s.phase, loop_hz=self._rate_hz, neighbours=self.neighbour_count,
+            avoiding=bool(s.avoiding), phase=s.phase, loop_hz=s.loop_hz if s.loop_hz is not None else self._rate_hz, neighbours=self.neighbour_count,
             last_command=self._last_command,
         ))
 

@@ -36,6 +36,7 @@ class OwnState:
     shared_signal: float
     avoiding: bool
     phase: str
+    loop_hz: float | None = None   # measured control rate (None until first measured)
 
 
 class MeshPort(Protocol):
