@@ -386,18 +386,30 @@ def run(ctx) -> BenchmarkResult:
     n_main = 2 if ctx.quick else 6
     result.facts = {"rate_hz": RATE_HZ, "window_s": window, "scenario": "paper-test1 resized",
                     "late_tick": f"interval > {LATE_FACTOR} periods", "scale_sizes": list(sizes)}
-    ctx.say(f"  SITL flight with {n_main} agents, {window:.0f} s window")
-    main = fly(ctx.repo, n_main, window, profile_s=0.0 if ctx.quick else 5.0, log=ctx.say)
-    if not main.ticks or main.machine_cpu is None:
-        raise NotReady(f"the {n_main}-agent SITL flight did not produce records: {main.error}")
-    if not main.ok:
-        result.notes.append(f"{n_main}-agent flight incomplete: {main.error}")
+    repeats = 1 if ctx.quick else 3
+    result.facts["main_flights"] = repeats
+    flights = []
+    for r in range(repeats):
+        ctx.say(f"  SITL flight {r + 1}/{repeats} with {n_main} agents, {window:.0f} s window")
+        fl = fly(ctx.repo, n_main, window, profile_s=5.0 if (r == 0 and not ctx.quick) else 0.0, log=ctx.say)
+        if not fl.ok:
+            result.notes.append(f"{n_main}-agent flight {r + 1}: incomplete: {fl.error}")
+        if fl.ticks and fl.machine_cpu is not None:
+            flights.append(fl)
+    if not flights:
+        raise NotReady(f"no {n_main}-agent SITL flight produced records: "
+                       + "; ".join(result.notes) if result.notes else "no records")
     key = f"flight.agents{n_main}"
-    a = tick_arrays(main)
+    arrays = [tick_arrays(fl) for fl in flights]
+    a = {k: np.concatenate([x[k] for x in arrays]) for k in arrays[0]}
     if a["pose_age_s"].size == 0:
         raise NotReady("flight records have no FLY ticks with timing fields")
     result.add(f"{key}.pose_to_setpoint_ms", "ms", 1000.0 * (a["pose_age_s"] + a["compute_s"]),
-               "pose receive -> setpoint sent (upper bound: pose age at tick start + tick compute)")
+               f"pose receive -> setpoint sent (upper bound: pose age at tick start + tick compute), "
+               f"every FLY tick of every agent, {len(flights)} flights pooled")
+    per_flight = [1000.0 * (x["pose_age_s"] + x["compute_s"]) for x in arrays if x["pose_age_s"].size]
+    result.add(f"{key}.pose_to_setpoint_p50_by_flight_ms", "ms", [float(np.median(v)) for v in per_flight])
+    result.add(f"{key}.pose_to_setpoint_p99_by_flight_ms", "ms", [float(np.percentile(v, 99)) for v in per_flight])
     result.add(f"{key}.pose_age_ms", "ms", 1000.0 * a["pose_age_s"], "pose age at tick start")
     result.add(f"{key}.tick_compute_ms", "ms", 1000.0 * a["compute_s"],
                "tick start -> setpoint sent and record row built")
@@ -405,29 +417,32 @@ def run(ctx) -> BenchmarkResult:
                "oldest neighbour state used, age at use")
     result.add(f"{key}.neighbour_age_periods", "periods", a["neighbour_age_s"] / PERIOD_S)
     result.add(f"{key}.tick_interval_ms", "ms", 1000.0 * a["loop_dt_s"])
-    late, over, nt = missed_fraction(main)
-    result.add(f"{key}.missed_deadlines", "%", [100.0 * late], f"{nt} ticks")
-    rss = [s.rss_mb for name, ss in main.proc.items() if name.startswith("agent-") for s in ss]
+    result.add(f"{key}.missed_deadlines", "%", [100.0 * missed_fraction(fl)[0] for fl in flights],
+               "late ticks (interval > 1.5 periods), per flight")
+    rss = [s.rss_mb for fl in flights for name, ss in fl.proc.items() if name.startswith("agent-") for s in ss]
     if rss:
         result.add(f"{key}.agent_rss_mb", "MB", rss, "VmRSS of each agent, sampled once a second in flight")
-    cpu = cpu_per_agent(main)
+    cpu = [c for fl in flights for c in cpu_per_agent(fl)]
     if cpu:
         result.add(f"{key}.agent_cpu_percent", "% core", cpu)
-    st = startup_times(main)
+    st = [t for fl in flights for t in startup_times(fl)]
     if st:
         result.add(f"{key}.startup_to_first_setpoint_s", "s", st,
                    "process start -> first offboard tick, minus the wait for the start command")
-    if main.launch_to_start_s is not None:
-        result.add(f"{key}.launch_to_all_ready_s", "s", [main.launch_to_start_s],
+    ready = [fl.launch_to_start_s for fl in flights if fl.launch_to_start_s is not None]
+    if ready:
+        result.add(f"{key}.launch_to_all_ready_s", "s", ready,
                    "companion swarm launch -> every agent connected and waiting for start")
+    main = flights[0]
     result.info += [
         (f"SITL {n_main} agents: pose age at tick start / tick compute", [f"{key}.pose_age_ms", f"{key}.tick_compute_ms"], "median,p99"),
         (f"SITL {n_main} agents: neighbour data age", f"{key}.neighbour_age_ms", "median,p99"),
-        (f"SITL {n_main} agents: missed deadlines", f"{key}.missed_deadlines", "value"),
+        (f"SITL {n_main} agents: missed deadlines (per flight: median, max)", f"{key}.missed_deadlines", "median,max"),
         (f"agent CPU in flight ({n_main} agents)", f"{key}.agent_cpu_percent", "median"),
         ("agent RSS in flight", f"{key}.agent_rss_mb", "median,max"),
         ("start-up to first setpoint (own time, without the wait for start)", f"{key}.startup_to_first_setpoint_s", "median,max"),
-        ("launch to all agents waiting for start", f"{key}.launch_to_all_ready_s", "value"),
+        ("launch to all agents waiting for start", f"{key}.launch_to_all_ready_s", "median"),
+        ("pose -> setpoint p50 / p99, flight by flight", [f"{key}.pose_to_setpoint_p50_by_flight_ms", f"{key}.pose_to_setpoint_p99_by_flight_ms"], "min,max"),
     ]
     if main.agent_threads:
         result.profile.append(f"== CPU by thread of one agent in the {n_main}-agent flight (% of a core, /proc) ==")
