@@ -37,6 +37,16 @@ def git_commit(repo: Path) -> str | None:
     return out.stdout.strip() or None
 
 
+def uncommitted_paths(repo: Path) -> list[str] | None:
+    """Tracked files with uncommitted edits: the code measured is the work tree, not the commit."""
+    try:
+        out = subprocess.run(["git", "-C", str(repo), "diff", "--name-only", "HEAD"],
+                             capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return [ln for ln in out.stdout.splitlines() if ln and ln not in ("README.md", "bench/results.json")]
+
+
 def machine_facts(repo: Path | None = None) -> dict[str, Any]:
     import numpy
 
@@ -59,4 +69,5 @@ def machine_facts(repo: Path | None = None) -> dict[str, Any]:
         pass
     if repo is not None:
         facts["git_commit"] = git_commit(repo)
+        facts["uncommitted_paths"] = uncommitted_paths(repo)
     return facts

@@ -19,7 +19,8 @@ def render_table(results: dict[str, Any]) -> str:
     lines = [
         f"Measured {m.get('date_utc', '?')} on {m.get('cpu_model', '?')} "
         f"({m.get('cores', '?')} cores), Python {m.get('python', '?')}, numpy {m.get('numpy', '?')}"
-        f"{', commit ' + m['git_commit'] if m.get('git_commit') else ''}, with "
+        f"{', commit ' + m['git_commit'] if m.get('git_commit') else ''}"
+        f"{' plus uncommitted edits in ' + str(len(m['uncommitted_paths'])) + ' files' if m.get('uncommitted_paths') else ''}, with "
         f"`{results.get('command', 'scripts/bench')}`"
         f"{' (QUICK smoke run: not representative)' if results.get('quick') else ''}; "
         f"load average at start {m.get('load_average_1_5_15', ['?'])[0]} (a shared machine: timings "
