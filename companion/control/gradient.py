@@ -40,9 +40,9 @@ def solve_moments(S: np.ndarray, degeneracy_tol: float):
     valid = lam_min > degeneracy_tol
     det = a * c - b * b
     inv = valid / np.where(valid, det, 1.0)
-    g = np.empty((2,) + a.shape)
-    np.multiply(c * p - b * q, inv, out=g[0])
-    np.multiply(a * q - b * p, inv, out=g[1])
+    # (c p - b q, a q - b p) with the pairs as views: S[2::-2] = (c, a), S[3:5] = (p, q),
+    # S[4:2:-1] = (q, p)
+    g = (S[2::-2] * S[3:5] - b * S[4:2:-1]) * inv
     # A finite but absurd signal (|J| ~ 1e300) could still overflow: never hand on a non-finite.
     # (The sum is finite whenever every element is: one reduction instead of two; a sum that
     # overflows only sends finite g through the exact check below, which keeps it.)

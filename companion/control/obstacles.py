@@ -67,24 +67,31 @@ class BoxGeometry:
     seg: np.ndarray
     eu: np.ndarray  # u minus its projection on the segments' span
     ew: np.ndarray  # (2, M, *b): w - h, w + h
+    # (u, w) stacked (2, M, *b), their absolute values, and (|u| - h, |w| - h) clipped at 0:
+    # the box's distance components (kept for algorithm 2's repulsion)
+    uw: np.ndarray = None
+    auw: np.ndarray = None
+    d: np.ndarray = None
 
 
 def box_geometry(rel, frame, h: float, x_end: float) -> BoxGeometry:
-    """Distances from the agent (rel = r - c) to both modes' barrier sets in box frame ``frame``."""
-    cs, sn = frame[0], frame[1]
-    u = cs * rel[0] + sn * rel[1]
-    w = cs * rel[1] - sn * rel[0]
-    au = np.abs(u)
-    aw = np.abs(w)
-    du = np.maximum(au - h, 0.0)
-    dw = np.maximum(aw - h, 0.0)
-    z_box = du * du + dw * dw
-    in_box = (au <= h) & (aw <= h)
+    """Distances from the agent (rel = r - c) to both modes' barrier sets in box frame ``frame``.
+    (u and w share their products, and x, y pairs are stacked: fewer numpy calls, same numbers.)"""
+    p = frame * rel[0]  # (cs r0, sn r0)
+    q = frame * rel[1]  # (cs r1, sn r1)
+    uw = np.empty(p.shape)
+    u, w = uw[0], uw[1]
+    np.add(p[0], q[1], out=u)  # u = cs r0 + sn r1
+    np.subtract(q[0], p[1], out=w)  # w = cs r1 - sn r0
+    auw = np.abs(uw)
+    d = np.maximum(auw - h, 0.0)
+    dd = d * d
+    z_box = dd[0] + dd[1]
+    inside = auw <= h
+    in_box = inside[0] & inside[1]
     # the edge segments y' = +h (mode 1) and y' = -h (mode 2), x' in [x_end, -h]
     eu = u - np.minimum(np.maximum(u, x_end), -h)
-    ew = np.empty((2,) + w.shape)
-    np.subtract(w, h, out=ew[0])
-    np.add(w, h, out=ew[1])
+    ew = w - _plus_minus(h, w.ndim)  # w - h, w - (-h) = w + h exactly
     z_seg = eu * eu + ew * ew
     seg = z_seg < z_box
     z = np.where(seg, z_seg, z_box)
@@ -94,7 +101,31 @@ def box_geometry(rel, frame, h: float, x_end: float) -> BoxGeometry:
     np.less(w, -h, out=valid[1])
     valid &= behind
     np.logical_not(valid, out=valid)
-    return BoxGeometry(u=u, w=w, z=z, valid=valid, in_box=in_box, seg=seg, eu=eu, ew=ew)
+    return BoxGeometry(u=u, w=w, z=z, valid=valid, in_box=in_box, seg=seg, eu=eu, ew=ew, uw=uw,
+                       auw=auw, d=d)
+
+
+_MODES_12 = np.array([1, 2], dtype=np.int8)
+_MODES_12.flags.writeable = False
+_PM_CACHE: dict = {}
+
+
+def _minus_plus(ndim: int) -> np.ndarray:
+    """(-1, +1) shaped (2, 1, ..., 1)."""
+    return _plus_minus(-1.0, ndim)
+
+
+def _plus_minus(h: float, ndim: int) -> np.ndarray:
+    """(h, -h) shaped (2, 1, ..., 1) to broadcast against (2, *shape) of ``ndim`` trailing axes."""
+    key = (h, ndim)
+    c = _PM_CACHE.get(key)
+    if c is None:
+        if len(_PM_CACHE) > 64:
+            _PM_CACHE.clear()
+        c = np.array([h, -h], dtype=float).reshape((2,) + (1,) * ndim)
+        c.flags.writeable = False
+        _PM_CACHE[key] = c
+    return c
 
 
 def jump_map(mode, is_sensed, valid, Jq, mu: float):
@@ -108,10 +139,11 @@ def jump_map(mode, is_sensed, valid, Jq, mu: float):
     in mode 1, mode 2.
     """
     a = np.abs(Jq)
-    m = mu * a
-    to2 = (mode == 1) & valid[1] & (a[1] < m[0])
-    to1 = (mode == 2) & valid[0] & (a[0] < m[1])
-    out = mode + to2.view(np.int8) - to1.view(np.int8)  # 1 -> 2 is +1, 2 -> 1 is -1
+    # both directions at once, stacked: [0] is 1 -> 2, [1] is 2 -> 1
+    # (a[1] < mu a[0] and r in O_2 ; a[0] < mu a[1] and r in O_1)
+    switch = (a[::-1] < mu * a) & valid[::-1]
+    switch = switch & (mode == _MODES_12.reshape((2,) + (1,) * mode.ndim))
+    out = mode + switch[0].view(np.int8) - switch[1].view(np.int8)  # 1 -> 2 is +1, 2 -> 1 is -1
     out = np.where(mode == 0, 2 - valid[0].view(np.int8), out)  # new: 1 if in O_1 else 2
     return (out * is_sensed).astype(np.int8, copy=False)
 
@@ -182,31 +214,35 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
     if want_repulsion and B.shape[0] and np.count_nonzero(avoiding):
         m2 = ~m1
         seg = np.where(m1, geo.seg[0], geo.seg[1])
-        # vector from the nearest barrier point to the agent, box frame
-        u, w = geo.u, geo.w
-        au, aw = np.abs(u), np.abs(w)
-        su = np.where(u >= 0.0, 1.0, -1.0)
-        sw = np.where(w >= 0.0, 1.0, -1.0)
-        face_u = au >= aw  # inside the box: leave by the nearest face
-        bu = np.where(geo.in_box, su * face_u, su * np.maximum(au - h, 0.0))
-        bw = np.where(geo.in_box, sw * ~face_u, sw * np.maximum(aw - h, 0.0))
-        vu = np.where(seg, geo.eu, bu)
-        vw = np.where(seg, w - h + 2.0 * h * m2, bw)  # segment of mode 1 at y' = +h, mode 2 at -h
-        vn = np.hypot(vu, vw)
+        # vector v = (vu, vw) from the nearest barrier point to the agent, box frame; x and y
+        # stacked on the first axis, so that each line below is one numpy call for both
+        uw, auw = geo.uw, geo.auw
+        s = np.where(uw >= 0.0, 1.0, -1.0)  # sign of u, w
+        face = np.empty(auw.shape, bool)  # inside the box: leave by the nearest face
+        np.greater_equal(auw[0], auw[1], out=face[0])
+        np.logical_not(face[0], out=face[1])
+        b = s * np.where(geo.in_box, face, geo.d)  # nearest point of the box (su * face_u, ...)
+        v = np.empty(b.shape)
+        v[0] = geo.eu
+        np.add(geo.ew[0], 2.0 * h * m2, out=v[1])  # w - h + 2 h m2: mode 1's segment at y' = +h, mode 2's at -h
+        v = np.where(seg, v, b)
+        vn = np.hypot(v[0], v[1])
         vn = vn + (vn == 0.0)
-        nu = vu / vn
-        nw = vw / vn
+        n = v / vn  # (nu, nw)
         mag = smooth_saturation(-B, repulsion_limit)
         # tangential: n turned +90 deg for mode 1 (round the box counter-clockwise, by -y'),
         # -90 deg for mode 2 (clockwise, by +y'): behind the box it points to the mode's side,
         # beside it forward, and the terms of two obstacles flanking a gap add up along the gap.
         tg = tangential_gain * (1.0 - 2.0 * m2)
-        lu = mag * (nu - tg * nw)
-        lw = mag * (nw + tg * nu)
-        cs, sn = frame[0], frame[1]
-        eta = np.empty((2,) + J.shape)
-        eta[0] = sum_items(cs * lu - sn * lw, nbatch)
-        eta[1] = sum_items(sn * lu + cs * lw, nbatch)
+        # (lu, lw) = mag (nu - tg nw, nw + tg nu); a - b is a + (-b) exactly
+        l = mag * (n + (tg * n[::-1]) * _minus_plus(n.ndim - 1))
+        # world frame: (cs lu - sn lw, sn lu + cs lw), summed over the obstacles
+        pl = frame * l[0]  # (cs lu, sn lu)
+        ql = frame * l[1]  # (cs lw, sn lw)
+        e = np.empty(pl.shape)
+        np.subtract(pl[0], ql[1], out=e[0])
+        np.add(pl[1], ql[0], out=e[1])
+        eta = sum_items(e, nbatch)
     else:
         eta = np.zeros((2,) + J.shape)
     keep = new_mode != 0
