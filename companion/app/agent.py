@@ -467,11 +467,17 @@ class Agent:
         pose = self.pose.latest()
         peers = self.mesh.peers() if self.phase is not Phase.CONNECTING else []
         peers = [p for p in peers if p.slot != self.cfg.slot and 0 <= p.slot < self.scenario.agents.count]
+        cmd = self._control(now, pose, peers) if self.phase is Phase.OFFBOARD else None
         if pose is not None:
-            self._publish(pose, peers)
-        if self.phase is not Phase.OFFBOARD:
-            return
+            # After the step: the J / J_q we share belong to the position we share.
+            self._publish(pose, cmd)
 
+    def _control(self, now: float, pose, peers):
+        """One offboard tick: failsafes, sensing, control law, setpoint, record. Returns the
+        controller's command (None when it did not run)."""
+        f = self.flight
+        tel = f.telemetry
+        cmd = None
         if self.watchdog.detector.escalated:
             # The watchdog landed the vehicle from its thread while we were stuck: that LAND is ours.
             self.supervisor.offboard.released()
@@ -526,7 +532,6 @@ class Agent:
                 slots=np.asarray([p.slot for p in peers], dtype=int),
             )
             cmd = self.controller.step(t, p2, J, nb, obs_pos, obs_ids)
-            self._last_cmd = cmd
             if decision.action is Action.FLY:
                 v_cmd = np.asarray(cmd.velocity, dtype=float)
                 f.set_velocity_world(v_cmd)
@@ -553,9 +558,11 @@ class Agent:
                 "overruns": self.stats.overruns,
             })
             self.recorder.record(row)
+        return cmd
 
-    def _publish(self, pose, peers) -> None:
-        cmd = getattr(self, "_last_cmd", None)
+    def _publish(self, pose, cmd) -> None:
+        """Own state on the mesh: position, measured velocity, and J at that position (with the
+        controller's J_q / shared signal when it ran on this very pose this tick)."""
         J = cmd.J if cmd is not None else self.sensing.J(pose.position[:2])
         vel = self.flight.telemetry.velocity
         self.mesh.publish(OwnState(
