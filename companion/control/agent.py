@@ -218,5 +218,5 @@ class AgentController:
             avoiding=bool(r.avoiding[0]),
             modes=tuple((i, q, math.atan2(s, c)) for i, (q, c, s) in self._table.items()),
             terms={name: t[:, 0] for name, t in r.terms.items()},
-            in_keepout=bool(r.in_box.any()),
+            in_keepout=bool(np.count_nonzero(r.in_box)),
         )

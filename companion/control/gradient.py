@@ -6,6 +6,7 @@ Layout: ``companion.control.layout`` (items before batch, batch trailing).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,15 +18,12 @@ def ls_moments(rows: np.ndarray, weight: np.ndarray, nbatch: int) -> np.ndarray:
     """Sums of least-squares rows. rows: (3, K, *b) = (r_j - r_i [m] x, y, J_j - J_i);
     weight: (K, *b) (or broadcastable) 1 for a row that exists, 0 for padding. Returns S
     (5, *b): a, b, c, p, q with R^T R = [[a, b], [b, c]] and R^T b = [p, q]."""
-    dx, dy, db = rows[0], rows[1], rows[2]
-    wx = dx * weight
-    wy = dy * weight
+    wxy = rows[:2] * weight  # (wx, wy) = (dx w, dy w)
+    wx, wy = wxy[0], wxy[1]
     prod = np.empty((5,) + wx.shape)  # wx = dx * weight already has the broadcast shape
-    np.multiply(wx, dx, out=prod[0])
-    np.multiply(wx, dy, out=prod[1])
-    np.multiply(wy, dy, out=prod[2])
-    np.multiply(wx, db, out=prod[3])
-    np.multiply(wy, db, out=prod[4])
+    np.multiply(wx, rows[0:2], out=prod[0:2])  # wx dx, wx dy
+    np.multiply(wy, rows[1], out=prod[2])  # wy dy
+    np.multiply(wxy, rows[2], out=prod[3:5])  # wx db, wy db
     return sum_items(prod, nbatch)
 
 
@@ -46,7 +44,7 @@ def solve_moments(S: np.ndarray, degeneracy_tol: float):
     # A finite but absurd signal (|J| ~ 1e300) could still overflow: never hand on a non-finite.
     # (The sum is finite whenever every element is: one reduction instead of two; a sum that
     # overflows only sends finite g through the exact check below, which keeps it.)
-    if not np.isfinite(g.sum()):
+    if not math.isfinite(g.sum()):
         ok = np.isfinite(g).all(axis=0)
         g = np.where(ok, g, 0.0)
         valid = valid & ok

@@ -26,5 +26,5 @@ def sum_items(x: np.ndarray, nbatch: int) -> np.ndarray:
     if x.shape[axis] == 0:
         return np.zeros(x.shape[:axis] + x.shape[axis + 1:])
     if math.prod(x.shape[axis + 1:]) < 8:
-        return np.add.accumulate(x, axis=axis).take(-1, axis=axis)
+        return np.add.accumulate(x, axis=axis)[(slice(None),) * axis + (-1,)]
     return np.add.reduce(x, axis=axis)

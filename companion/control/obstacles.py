@@ -37,7 +37,8 @@ def segment_end(kappa: float, h: float, rho: float) -> float:
 def sensed(rel, kappa: float) -> np.ndarray:
     """Within the detection radius: |r - c| <= kappa; rel = r - c (2, ...) [m]. The simulator's
     sensing calls this same function, so the controller and the world agree exactly."""
-    return rel[0] * rel[0] + rel[1] * rel[1] <= kappa * kappa
+    rr = rel * rel
+    return rr[0] + rr[1] <= kappa * kappa
 
 
 def detection_frame(rel, g, gvalid):
@@ -207,10 +208,13 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
     geo = box_geometry(rel, frame, h, x_end)
     B12 = barrier(geo.z, J if scale_by_signal else None)  # (2, M, *b)
     new_mode = jump_map(mode, is_sensed, geo.valid, J + B12, mu)
-    m1 = new_mode == 1
-    B = B12[0] * m1 + B12[1] * (new_mode == 2)  # exact: one factor is 1, the other 0
+    in_mode = new_mode == _MODES_12.reshape((2,) + (1,) * new_mode.ndim)  # (mode 1, mode 2)
+    m1 = in_mode[0]
+    B12m = B12 * in_mode
+    B = B12m[0] + B12m[1]  # exact: one factor is 1, the other 0
     b_sum = sum_items(B, nbatch)
-    avoiding = (B < 0.0).any(axis=0) if B.shape[0] else np.zeros(J.shape, bool)
+    # any B_k != 0: every B_k is in [-cap, 0], so their sum is < 0 exactly when one of them is
+    avoiding = b_sum < 0.0
     if want_repulsion and B.shape[0] and np.count_nonzero(avoiding):
         m2 = ~m1
         seg = np.where(m1, geo.seg[0], geo.seg[1])

@@ -8,6 +8,8 @@ Velocities in m/s, positions in m, world frame.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from companion.control.layout import sum_items
@@ -15,7 +17,7 @@ from companion.control.layout import sum_items
 
 def clamp_speed(v: np.ndarray, max_speed: float) -> np.ndarray:
     """Scale v (2, *b) [m/s] down to at most ``max_speed``; a non-finite vector becomes 0."""
-    if not np.isfinite(v.sum()):  # finite whenever every element is (see solve_moments)
+    if not math.isfinite(v.sum()):  # finite whenever every element is (see solve_moments)
         v = np.where(np.isfinite(v).all(axis=0), v, 0.0)
     n = np.hypot(v[0], v[1])
     return v * np.minimum(1.0, max_speed / np.maximum(n, 1e-300))
