@@ -35,6 +35,8 @@ from companion.flight.gate import SetpointGate
 
 log = logging.getLogger("companion.flight")
 
+LAND_ATTEMPTS = 4   # land commands before giving up (each is MAVSDK's own ~2 s of retries)
+
 
 class FlightError(RuntimeError):
     """A flight step failed (connect, arm, takeoff, offboard, land): the message says which."""
@@ -277,10 +279,18 @@ class MavsdkFlight:
     async def land(self, timeout_s: float) -> None:
         """PX4 LAND at the current position and wait for touchdown (on ground or disarmed)."""
         self.gate.close()
-        try:
-            await self._action.land()
-        except Exception as e:
-            raise FlightError(f"land refused: {e}") from e
+        # MAVSDK gives up on an unacknowledged command after a few retries (~2 s); a busy link
+        # must not leave the vehicle in the air: ask again, while the last (zero) setpoint streams.
+        for attempt in range(1, LAND_ATTEMPTS + 1):
+            try:
+                await self._action.land()
+                break
+            except Exception as e:
+                if self.telemetry.flight_mode == "LAND":
+                    break  # the ack was lost, the mode change was not
+                if attempt == LAND_ATTEMPTS:
+                    raise FlightError(f"land refused {LAND_ATTEMPTS} times: {e}") from e
+                log.warning("land not acknowledged (%s): asking again (%d/%d)", e, attempt + 1, LAND_ATTEMPTS)
         await self._wait_until("touchdown", lambda: self.telemetry.landed_state == "ON_GROUND" or not self.telemetry.armed,
                                timeout_s)
 
