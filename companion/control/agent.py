@@ -157,7 +157,7 @@ class AgentController:
             at = self._slots_index
             nb[:2, at, 0] = nb_pos.T
             nb[2, at, 0] = nb_sig
-            if not np.isfinite(nb).all():
+            if not math.isfinite(nb.sum()) and not np.isfinite(nb).all():  # sum: cheap, exact if finite
                 nb[:, at, 0] = 0.0  # leave the buffer clean for the next tick
                 raise ValueError("neighbours: non-finite position or signal")
         if self.params.omega == 0.0:

@@ -114,8 +114,9 @@ class Law:
             u = u + u_extra
             terms["reference"] = u_extra
         u = clamp_speed(u, p.max_speed)
-        v = clamp_speed(apply_safety(p.safety, pos, u, pos[:, None] - nb[:2], nb_mask, nbatch,
-                                     boundary_on), p.max_speed)
+        nb_rel = pos[:, None] - nb[:2] if p.safety.version else None  # version 0 needs none
+        v = clamp_speed(apply_safety(p.safety, pos, u, nb_rel, nb_mask, nbatch, boundary_on),
+                        p.max_speed)
         terms["safety"] = v - u
         mem.push(own, p.min_sample_spacing)
         state.g, state.gvalid = g, gvalid
