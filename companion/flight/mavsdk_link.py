@@ -158,8 +158,11 @@ class MavsdkFlight:
             del tel.status_texts[:-20]
 
         async def follow_connection():
-            async for connected in self._system.is_connected_state():
-                tel.connected = bool(connected)
+            # Polled, not subscribed: the change stream says nothing about a state reached before
+            # it was subscribed (seen: connected already at connect, never reported True).
+            while True:
+                tel.connected = bool(await self._system.is_connected())
+                await asyncio.sleep(0.2)
 
         self._tasks = [
             asyncio.create_task(follow(t.subscribe_position_velocity_ned(), on_pv), name="tel-position"),
