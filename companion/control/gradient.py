@@ -103,7 +103,8 @@ class SampleMemory:
         """Store own = (x, y, value) (3, *b) where the agent moved at least ``min_spacing`` [m]
         since its newest sample (or has none yet). Returns the mask of elements that stored."""
         d = own[:2] - self.last
-        store = ~self.has_last | (d[0] * d[0] + d[1] * d[1] >= min_spacing * min_spacing)
+        dd = d * d
+        store = ~self.has_last | (dd[0] + dd[1] >= min_spacing * min_spacing)
         if self.size == 0 or not np.count_nonzero(store):
             return store
         if store.size == 1:  # one agent (flight's batch of one): plain indexing, same writes

@@ -106,8 +106,20 @@ def box_geometry(rel, frame, h: float, x_end: float) -> BoxGeometry:
                        auw=auw, d=d)
 
 
-_MODES_12 = np.array([1, 2], dtype=np.int8)
-_MODES_12.flags.writeable = False
+def _pair(a, b, dtype, ndim: int) -> np.ndarray:
+    """Read-only (a, b) shaped (2, 1, ..., 1) to broadcast against (2, *shape) of ``ndim``
+    trailing axes; cached (they are built every tick otherwise)."""
+    key = (a, b, dtype, ndim)
+    c = _PM_CACHE.get(key)
+    if c is None:
+        if len(_PM_CACHE) > 64:
+            _PM_CACHE.clear()
+        c = np.array([a, b], dtype=dtype).reshape((2,) + (1,) * ndim)
+        c.flags.writeable = False
+        _PM_CACHE[key] = c
+    return c
+
+
 _PM_CACHE: dict = {}
 
 
@@ -118,15 +130,7 @@ def _minus_plus(ndim: int) -> np.ndarray:
 
 def _plus_minus(h: float, ndim: int) -> np.ndarray:
     """(h, -h) shaped (2, 1, ..., 1) to broadcast against (2, *shape) of ``ndim`` trailing axes."""
-    key = (h, ndim)
-    c = _PM_CACHE.get(key)
-    if c is None:
-        if len(_PM_CACHE) > 64:
-            _PM_CACHE.clear()
-        c = np.array([h, -h], dtype=float).reshape((2,) + (1,) * ndim)
-        c.flags.writeable = False
-        _PM_CACHE[key] = c
-    return c
+    return _pair(h, -h, float, ndim)
 
 
 def jump_map(mode, is_sensed, valid, Jq, mu: float):
@@ -143,9 +147,14 @@ def jump_map(mode, is_sensed, valid, Jq, mu: float):
     # both directions at once, stacked: [0] is 1 -> 2, [1] is 2 -> 1
     # (a[1] < mu a[0] and r in O_2 ; a[0] < mu a[1] and r in O_1)
     switch = (a[::-1] < mu * a) & valid[::-1]
-    switch = switch & (mode == _MODES_12.reshape((2,) + (1,) * mode.ndim))
+    switch = switch & (mode == _pair(1, 2, np.int8, mode.ndim))
     out = mode + switch[0].view(np.int8) - switch[1].view(np.int8)  # 1 -> 2 is +1, 2 -> 1 is -1
-    out = np.where(mode == 0, 2 - valid[0].view(np.int8), out)  # new: 1 if in O_1 else 2
+    new = mode == 0
+    if np.count_nonzero(new):
+        out = np.where(new, 2 - valid[0].view(np.int8), out)  # new: 1 if in O_1 else 2
+    is_sensed = np.asarray(is_sensed)
+    if is_sensed.dtype == bool:
+        is_sensed = is_sensed.view(np.int8)  # int8 * int8: no casting loop, same values
     return (out * is_sensed).astype(np.int8, copy=False)
 
 
@@ -167,10 +176,6 @@ class AvoidanceResult:
     barrier_sum: np.ndarray  # sum_k B_k (*b): J_q = J + barrier_sum
     avoiding: np.ndarray  # any B_k != 0 (*b)
     eta: np.ndarray  # algorithm 2's repulsion (2, *b) [m/s], world frame
-
-
-_UNIT_X = np.array([1.0, 0.0])
-_UNIT_X.flags.writeable = False
 
 
 def _unit_frames(shape):
@@ -208,7 +213,7 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
     geo = box_geometry(rel, frame, h, x_end)
     B12 = barrier(geo.z, J if scale_by_signal else None)  # (2, M, *b)
     new_mode = jump_map(mode, is_sensed, geo.valid, J + B12, mu)
-    in_mode = new_mode == _MODES_12.reshape((2,) + (1,) * new_mode.ndim)  # (mode 1, mode 2)
+    in_mode = new_mode == _pair(1, 2, np.int8, new_mode.ndim)  # (mode 1, mode 2)
     m1 = in_mode[0]
     B12m = B12 * in_mode
     B = B12m[0] + B12m[1]  # exact: one factor is 1, the other 0
@@ -251,6 +256,6 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
         eta = np.zeros((2,) + J.shape)
     keep = new_mode != 0
     if np.count_nonzero(keep) != keep.size:  # deleted entries get the unit frame back
-        frame = np.where(keep, frame, _UNIT_X.reshape((2,) + (1,) * (frame.ndim - 1)))
+        frame = np.where(keep, frame, _pair(1.0, 0.0, float, frame.ndim - 1))
     return AvoidanceResult(mode=new_mode, frame=frame, barrier=B, in_box=geo.in_box & keep,
                            barrier_sum=b_sum, avoiding=avoiding, eta=eta)
