@@ -59,6 +59,11 @@ def failure_context(result) -> str:
     out = [f"exit {result.exit_code}, error {result.error!r}, run dir {result.run_dir}",
            f"agent exit codes {result.agent_exit_codes}, sitl {result.sitl_exit_code}",
            f"phases {result.phases}"]
+    m = result.metrics
+    if m is not None:
+        out.append(f"final centroid error {m.final_centroid_error_m:.3f} m (eps {result.eps_m}), "
+                   f"residual speed {m.residual_speed_mps:.3f} m/s, time in tolerance from "
+                   f"{m.time_to_locate_s} s, min obstacle distance {m.min_obstacle_distance_m}")
     for name, path in sorted(result.logs.items()):
         try:
             lines = Path(path).read_text(errors="replace").splitlines()[-12:]
@@ -66,3 +71,23 @@ def failure_context(result) -> str:
             lines = ["(no log)"]
         out.append(f"--- {name}\n" + "\n".join(lines))
     return "\n".join(out)
+
+
+def thesis_test1(tmp_path):
+    """Thesis test 1 with the thesis' own normalisation (2.2.2: g/|g| when |g| >= 0.1, else g).
+
+    The shipped file may choose another strategy as its default; near the target `saturate`
+    is a position gain of 2 alpha / 0.1 = 36 1/s here, which the real-time loop (50 Hz, one or
+    two ticks of telemetry and neighbour age) does not survive: measured, the swarm reaches
+    the target and never comes to rest (residual 0.45-0.7 m/s after 60-90 s), where selective
+    rests in about 20 s. This test flies the thesis' reading, so it checks the stack."""
+    from companion.scenario import load_scenario
+
+    path = SCENARIOS / "paper-test1.yaml"
+    if load_scenario(path).normalisation.strategy == "selective":
+        return path
+    text = path.read_text()
+    assert "normalisation:" not in text, "the file sets a normalisation: edit this helper"
+    copy = tmp_path / "paper-test1.yaml"
+    copy.write_text(text + "normalisation: {strategy: selective, threshold: 0.1}  # thesis 2.2.2\n")
+    return copy

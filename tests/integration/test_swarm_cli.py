@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from .conftest import REPO, SCENARIOS, require_stack
+from .conftest import REPO, require_stack, thesis_test1
 
 PY = sys.executable
 SIM_KEYS = ("scenario", "algorithm", "trials", "located", "collisions", "keepout_entries",
@@ -56,7 +56,7 @@ def test_swarm_command_prints_the_simulator_summary_and_writes_its_plots(tmp_pat
     require_stack()
     run_dir = tmp_path / "run"
     plot = tmp_path / "swarm.png"
-    proc = _start([str(SCENARIOS / "paper-test1.yaml"), "--agents", "3", "--timeout", "60",
+    proc = _start([str(thesis_test1(tmp_path)), "--agents", "3", "--timeout", "60",
                    "--json", "--plot", str(plot), "--run-dir", str(run_dir)])
     try:
         out, err = proc.communicate(timeout=180)
@@ -83,7 +83,7 @@ def test_swarm_command_prints_the_simulator_summary_and_writes_its_plots(tmp_pat
 def test_ctrl_c_in_flight_lands_and_ends_every_process(tmp_path):
     require_stack()
     run_dir = tmp_path / "run"
-    proc = _start([str(SCENARIOS / "paper-test1.yaml"), "--agents", "2", "--timeout", "60",
+    proc = _start([str(thesis_test1(tmp_path)), "--agents", "2", "--timeout", "60",
                    "--run-dir", str(run_dir)])
     try:
         deadline = time.monotonic() + 60

@@ -26,7 +26,7 @@ import time
 
 import pytest
 
-from .conftest import SCENARIOS, failure_context, report, require_stack
+from .conftest import failure_context, report, require_stack, thesis_test1
 
 FREEZE_S = 4.0             # how long agent 5's event loop is blocked
 FROZEN_STOP_WITHIN_S = 0.6  # at rest within this [s]: watchdog 0.25 s + detection + MAVLink
@@ -84,9 +84,10 @@ def fault_flight(tmp_path_factory):
         marks["mocap_stop_at"] = ctx.mission_time()
         await _sample(ctx, 1, 12.0, mocap_stopped)
 
+    work = tmp_path_factory.mktemp("faults")
     result = run_swarm(SwarmOptions(
-        scenario_path=SCENARIOS / "paper-test1.yaml", mocap_agents=2, timeout_s=90.0,
-        run_dir=tmp_path_factory.mktemp("faults"), stop_when_located=True,
+        scenario_path=thesis_test1(work), mocap_agents=2, timeout_s=90.0,
+        run_dir=work / "run", stop_when_located=True,
         agent_env={3: {"COMPANION_FAULT_INJECTION": "1", "COMPANION_FREEZE_S": str(FREEZE_S)}},
         actions=[
             TimedAction(0.8, freeze_agent4, "freeze agent 4's control loop", after="offboard"),

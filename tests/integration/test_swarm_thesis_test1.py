@@ -20,7 +20,7 @@ import pytest
 from companion.scenario import load_scenario
 from companion.swarm.trajectory import centroid_path, path_distance
 
-from .conftest import SCENARIOS, failure_context, report, require_stack
+from .conftest import failure_context, report, require_stack, thesis_test1
 
 PATH_TOLERANCE_M = 0.35   # max distance from the simulator's centroid path [m]
 TIME_TOLERANCE_M = 0.75   # max distance at equal mission time [m] (~0.5 s at 1.5 m/s)
@@ -45,8 +45,9 @@ def test_thesis_test1_six_agents_locate_the_target_like_the_simulator(tmp_path):
     from companion.swarm.cli import run_swarm, summary_dict
     from companion.swarm.launcher import SwarmOptions
 
-    result = run_swarm(SwarmOptions(scenario_path=SCENARIOS / "paper-test1.yaml",
-                                    timeout_s=90.0, run_dir=tmp_path))
+    scenario_path = thesis_test1(tmp_path)
+    result = run_swarm(SwarmOptions(scenario_path=scenario_path, timeout_s=90.0,
+                                    run_dir=tmp_path / "run"))
     ctx = failure_context(result)
     assert result.located, ctx
     assert not result.collision, ctx
@@ -60,7 +61,7 @@ def test_thesis_test1_six_agents_locate_the_target_like_the_simulator(tmp_path):
     assert summary["located"] == 1 and summary["collisions"] == 0 and summary["trials"] == 1
 
     # Centroid path against the simulator, from the moment every agent flies offboard.
-    scenario = load_scenario(SCENARIOS / "paper-test1.yaml")
+    scenario = load_scenario(scenario_path)
     t0 = result.t_all_offboard_s
     assert t0 is not None, ctx
     keep = result.times >= t0
