@@ -156,6 +156,7 @@ class Agent:
             escalate_after_s=self.cfg.failsafe.pose_stale_land_s,
         )
         self._inject_crash = False
+        self._peer_warnings: set[str] = set()
         self._stall_land = False
         self._wd_interval = SystemdNotifier.watchdog_interval_s()
         self._wd_last = 0.0
@@ -466,11 +467,34 @@ class Agent:
         tel = f.telemetry
         pose = self.pose.latest()
         peers = self.mesh.peers() if self.phase is not Phase.CONNECTING else []
-        peers = [p for p in peers if p.slot != self.cfg.slot and 0 <= p.slot < self.scenario.agents.count]
+        peers = self._usable_peers(peers)
         cmd = self._control(now, pose, peers) if self.phase is Phase.OFFBOARD else None
         if pose is not None:
             # After the step: the J / J_q we share belong to the position we share.
             self._publish(pose, cmd)
+
+    def _usable_peers(self, peers) -> list:
+        """Neighbours the control law may use: members of this swarm, a slot of the formation
+        other than ours, one per slot (the freshest). Anything else is dropped with one warning
+        per offender: a misconfigured drone must not make every controller raise."""
+        by_slot: dict[int, Any] = {}
+        for p in peers:
+            problem = None
+            if p.agent_id not in self.cfg.members:
+                problem = f"agent {p.agent_id} is not in swarm.members {list(self.cfg.members)}"
+            elif not 0 <= p.slot < self.scenario.agents.count or p.slot == self.cfg.slot:
+                problem = f"agent {p.agent_id} claims slot {p.slot} (ours is {self.cfg.slot}, formation 0..{self.scenario.agents.count - 1})"
+            elif p.slot in by_slot and by_slot[p.slot].agent_id != p.agent_id:
+                other = by_slot[p.slot]
+                problem = f"agents {other.agent_id} and {p.agent_id} both claim slot {p.slot}"
+                if p.age_s < other.age_s:
+                    by_slot[p.slot] = p
+            else:
+                by_slot[p.slot] = p
+            if problem is not None and problem not in self._peer_warnings:
+                self._peer_warnings.add(problem)
+                self.say(f"ignoring a neighbour: {problem}", logging.WARNING)
+        return [by_slot[k] for k in sorted(by_slot)]
 
     def _control(self, now: float, pose, peers):
         """One offboard tick: failsafes, sensing, control law, setpoint, record. Returns the

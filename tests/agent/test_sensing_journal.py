@@ -123,3 +123,18 @@ def test_sigterm_ending_follows_on_sigterm(on_sigterm, expected):
     agent.sigterm = True
     assert asyncio.run(agent._finish(0, "SIGTERM")) == 0
     assert flight.calls == expected
+
+
+def test_neighbours_from_strangers_wrong_or_duplicate_slots_are_ignored(caplog):
+    agent = _agent()   # agent 1, slot 0, members 1..6 of paper-test1
+    p = np.array([1.0, 0.0])
+    peers = [Peer(2, 1, p, 0.0, 0.10), Peer(3, 1, p, 0.0, 0.05),     # two claim slot 1: the fresher wins
+             Peer(4, 0, p, 0.0, 0.01),                                # our own slot
+             Peer(9, 4, p, 0.0, 0.01),                                # not a member
+             Peer(5, 7, p, 0.0, 0.01),                                # no such slot
+             Peer(6, 5, p, 0.0, 0.02)]
+    with caplog.at_level(logging.WARNING, logger="companion.agent"):
+        used = agent._usable_peers(peers)
+        agent._usable_peers(peers)          # warned once per offender
+    assert [(q.agent_id, q.slot) for q in used] == [(3, 1), (6, 5)]
+    assert len([r for r in caplog.records if "ignoring a neighbour" in r.getMessage()]) == 4
