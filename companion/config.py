@@ -13,7 +13,7 @@ Example (a virtual drone against the SITL stub)::
 
     agent: {id: 4, name: V4, slot: 2}
     swarm: {name: lab, members: [1, 2, 4, 5]}
-    scenario: ../lab/randolph26-target.yaml
+    scenario: ../scenarios/lab-0.yaml
     autopilot: {url: "udpin://127.0.0.1:14542", system_id: 3}
     pose: {source: autopilot}
     mesh: {listen: ["tcp/127.0.0.1:7451"], connect: ["tcp/127.0.0.1:7448"]}
