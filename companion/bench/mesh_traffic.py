@@ -81,7 +81,7 @@ def run(ctx) -> BenchmarkResult:
     payload = states[int(np.argsort(sizes)[len(sizes) // 2])].encode()  # a median-size message
     duration = 1.0 if ctx.quick else 3.0
     repeats = 1 if ctx.quick else 3
-    wire, idle, delivered = [], [], []
+    wire, idle, delivered, put_us = [], [], [], []
     for _ in range(repeats):
         cost = measure_wire_cost(payload, KEY, RATE_HZ, duration)
         if cost.messages_received == 0:
@@ -89,11 +89,16 @@ def run(ctx) -> BenchmarkResult:
         wire.append(cost.wire_bytes_per_message)
         idle.append(cost.idle_bytes_per_s)
         delivered.append(cost.messages_received / max(cost.messages_sent, 1))
+        put_us.extend(cost.put_us)
     result.add("mesh.wire_bytes_per_delivery", "B", wire,
                f"TCP payload per delivered state, Zenoh framing included ({len(payload)} B message)")
     result.add("mesh.idle_link_bytes_per_s", "B/s", idle, "keep-alives of one idle peer link, both ways")
     result.add("mesh.delivered_fraction", "ratio", delivered)
     result.add("mesh.state_rate_hz", "msg/s", [RATE_HZ], "one state per control tick per agent")
+    if put_us:
+        result.add("mesh.put_us", "us", put_us, "wall time of one zenoh Publisher.put (one remote subscriber), "
+                   "in the caller's thread: the agent calls it inside its control tick")
+        result.info.append(("zenoh Publisher.put, one subscriber (blocks the caller)", "mesh.put_us", "median,p99"))
     per_delivery = float(np.median(wire))
     result.info += [("state on the wire (Zenoh over TCP, per delivery)", "mesh.wire_bytes_per_delivery", "median"),
                     ("state message rate per agent", "mesh.state_rate_hz", "median")]

@@ -123,6 +123,7 @@ class WireCost:
     wire_bytes_per_message: float  # publisher -> subscriber, idle traffic subtracted [B]
     idle_bytes_per_s: float  # both directions, keep-alives of one link [B/s]
     reverse_bytes_per_message: float  # subscriber -> publisher while publishing, minus idle [B]
+    put_us: tuple[float, ...] = ()  # wall time of each Publisher.put in the publishing window [us]
 
 
 def measure_wire_cost(payload: bytes, key: str, rate_hz: float, duration_s: float) -> WireCost:
@@ -158,6 +159,7 @@ def measure_wire_cost(payload: bytes, key: str, rate_hz: float, duration_s: floa
         a1 = proxy.snapshot()
         period = 1.0 / rate_hz
         sent = 0
+        put_ns: list[int] = []
         t_next = time.monotonic()
         end = t_next + duration_s
         while True:
@@ -165,7 +167,9 @@ def measure_wire_cost(payload: bytes, key: str, rate_hz: float, duration_s: floa
             if now >= end:
                 break
             if now >= t_next:
+                p0 = time.perf_counter_ns()
                 publisher.put(payload)
+                put_ns.append(time.perf_counter_ns() - p0)
                 sent += 1
                 t_next += period
             time.sleep(max(0.0, min(t_next, end) - time.monotonic()))
@@ -182,7 +186,7 @@ def measure_wire_cost(payload: bytes, key: str, rate_hz: float, duration_s: floa
         idle_rate = (idle_p2s + idle_s2p) / duration_s
         subscriber.undeclare()
         publisher.undeclare()
-        return WireCost(len(payload), sent, got, per_msg, idle_rate, rev)
+        return WireCost(len(payload), sent, got, per_msg, idle_rate, rev, tuple(n / 1000.0 for n in put_ns))
     finally:
         sub_session.close()
         pub.close()
