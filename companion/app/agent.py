@@ -24,7 +24,6 @@ import asyncio
 import contextlib
 import enum
 import logging
-import math
 import os
 import signal
 import time
@@ -147,7 +146,6 @@ class Agent:
         self._hit_logged: set[int] = set()
         self._end = asyncio.Event()
         self._end_reason = ""
-        self._seq = 0
         period = self.cfg.period_s
         self.watchdog = LoopWatchdog(
             timeout_s=self.cfg.failsafe.watchdog_periods * period,
