@@ -260,67 +260,72 @@ class Launcher:
             "sitl", sitl_argv(scenario_path, ports, opts.mocap_agents > 0, opts.sitl_args), tier=0)
         res.logs["sitl"] = run_dir / "logs" / "sitl.log"
         try:
-            ready = await sitl.wait_for_line(parse_ready_line, opts.startup_timeout_s,
-                                             "JSON ready line")
-        except (ChildExited, TimeoutError) as exc:
-            raise LaunchError(f"the SITL world did not start: {exc}") from None
-        if len(ready["vehicles"]) != n:
-            raise LaunchError(f"SITL started {len(ready['vehicles'])} vehicles, the scenario has {n}")
-        for i, v in enumerate(ready["vehicles"]):
-            if v["mavlink_port"] != ports.mavlink_base + i:
-                raise LaunchError(f"SITL vehicle {i} sends to port {v['mavlink_port']}, "
-                                  f"expected {ports.mavlink_base + i}")
-        natnet = natnet_from_ready(ready, n)
-        if opts.mocap_agents and natnet is None:
-            raise LaunchError("--mocap-agents needs the SITL world's virtual OptiTrack, "
-                              "but its ready line announced no NatNet stream")
+            try:
+                ready = await sitl.wait_for_line(parse_ready_line, opts.startup_timeout_s,
+                                                 "JSON ready line")
+            except (ChildExited, TimeoutError) as exc:
+                raise LaunchError(f"the SITL world did not start: {exc}") from None
+            if len(ready["vehicles"]) != n:
+                raise LaunchError(f"SITL started {len(ready['vehicles'])} vehicles, the scenario has {n}")
+            for i, v in enumerate(ready["vehicles"]):
+                if v["mavlink_port"] != ports.mavlink_base + i:
+                    raise LaunchError(f"SITL vehicle {i} sends to port {v['mavlink_port']}, "
+                                      f"expected {ports.mavlink_base + i}")
+            natnet = natnet_from_ready(ready, n)
+            if opts.mocap_agents and natnet is None:
+                raise LaunchError("--mocap-agents needs the SITL world's virtual OptiTrack, "
+                                  "but its ready line announced no NatNet stream")
 
-        plans = write_drone_configs(
-            scenario=scenario, scenario_path=scenario_path, ports=ports, run_dir=run_dir,
-            swarm_name=swarm_name, mocap_agents=opts.mocap_agents, natnet=natnet,
-            mission_timeout_s=opts.timeout_s + 30.0, rate_hz=opts.rate_hz,
-            barrier_timeout_s=opts.startup_timeout_s, failsafe=opts.failsafe,
-            overrides=opts.config_overrides)
-        if opts.validate_configs:
-            for p in plans:
-                validate_drone_config(p.config_path, scenario)  # ConfigError -> exit 2
+            plans = write_drone_configs(
+                scenario=scenario, scenario_path=scenario_path, ports=ports, run_dir=run_dir,
+                swarm_name=swarm_name, mocap_agents=opts.mocap_agents, natnet=natnet,
+                mission_timeout_s=opts.timeout_s + 30.0, rate_hz=opts.rate_hz,
+                barrier_timeout_s=opts.startup_timeout_s, failsafe=opts.failsafe,
+                overrides=opts.config_overrides)
+            if opts.validate_configs:
+                for p in plans:
+                    validate_drone_config(p.config_path, scenario)  # ConfigError -> exit 2
 
-        observer = self.observer_factory(
-            swarm_name=swarm_name, listen=ports.observer_endpoint,
-            connect=[p.zenoh_endpoint for p in plans], agent_ids=[p.agent_id for p in plans])
-        observer.open()
-        try:
-            agents: dict[int, Child] = {}
-            for p in plans:
-                env = {**os.environ, **opts.agent_env.get(p.index, {})}
-                agents[p.index] = await self.sup.spawn(
-                    f"agent-{p.agent_id}",
-                    [sys.executable, "-m", "companion", "run", "--config", str(p.config_path)],
-                    env=env, tier=1)
-                res.logs[f"agent-{p.agent_id}"] = run_dir / "logs" / f"agent-{p.agent_id}.log"
-            ctx = SwarmContext(scenario=scenario, ports=ports, ready=ready, plans=plans,
-                               agents=agents, sitl=sitl, observer=observer, run_dir=run_dir,
-                               swarm_name=swarm_name)
-            self.say(f"[swarm] {n} agents of {scenario.name} starting; run directory {run_dir}")
-            if opts.on_agents_started is not None:
-                opts.on_agents_started(ctx)
-            await self._wait_ready(ctx)
-            ctx.t_start = time.monotonic()
-            res.wall_launch_to_start_s = ctx.t_start - t_launch
-            self.say(f"[swarm] all {n} agents ready (on the ground, waiting) after "
-                     f"{res.wall_launch_to_start_s:.1f} s: start")
-            track = await self._fly(ctx)
-            res.notes["sitl_status_at_end"] = await _sitl_status(ctx)
-            if res.wall_start_to_located_s is not None:
-                res.wall_launch_to_located_s = res.wall_launch_to_start_s + res.wall_start_to_located_s
-            await self._land(ctx)
-            res.notes.update(ctx.notes)
+            observer = self.observer_factory(
+                swarm_name=swarm_name, listen=ports.observer_endpoint,
+                connect=[p.zenoh_endpoint for p in plans], agent_ids=[p.agent_id for p in plans])
+            observer.open()
+            try:
+                agents: dict[int, Child] = {}
+                for p in plans:
+                    env = {**os.environ, **opts.agent_env.get(p.index, {})}
+                    agents[p.index] = await self.sup.spawn(
+                        f"agent-{p.agent_id}",
+                        [sys.executable, "-m", "companion", "run", "--config", str(p.config_path)],
+                        env=env, tier=1)
+                    res.logs[f"agent-{p.agent_id}"] = run_dir / "logs" / f"agent-{p.agent_id}.log"
+                ctx = SwarmContext(scenario=scenario, ports=ports, ready=ready, plans=plans,
+                                   agents=agents, sitl=sitl, observer=observer, run_dir=run_dir,
+                                   swarm_name=swarm_name)
+                self.say(f"[swarm] {n} agents of {scenario.name} starting; run directory {run_dir}")
+                if opts.on_agents_started is not None:
+                    opts.on_agents_started(ctx)
+                await self._wait_ready(ctx)
+                ctx.t_start = time.monotonic()
+                res.wall_launch_to_start_s = ctx.t_start - t_launch
+                self.say(f"[swarm] all {n} agents ready (on the ground, waiting) after "
+                         f"{res.wall_launch_to_start_s:.1f} s: start")
+                track = await self._fly(ctx)
+                res.notes["sitl_status_at_end"] = await _sitl_status(ctx)
+                if res.wall_start_to_located_s is not None:
+                    res.wall_launch_to_located_s = res.wall_launch_to_start_s + res.wall_start_to_located_s
+                await self._land(ctx)
+                res.notes.update(ctx.notes)
+            finally:
+                await asyncio.shield(self.sup.stop_all())  # agents land, then the world stops
+                stats = getattr(observer, "stats", None)
+                if stats is not None:
+                    res.notes["observer_mesh_stats"] = stats
+                observer.close()
         finally:
+            # Whatever happened above (a refused config, a dead child, Ctrl-C): nothing we
+            # started outlives this call.
             await asyncio.shield(self.sup.stop_all())
-            stats = getattr(observer, "stats", None)
-            if stats is not None:
-                res.notes["observer_mesh_stats"] = stats
-            observer.close()
         res.sitl_exit_code = sitl.returncode
         res.agent_exit_codes = {p.agent_id: agents[p.index].returncode for p in plans}
         res.records = sorted(q for p in plans if p.records_dir.is_dir()

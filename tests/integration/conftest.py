@@ -91,3 +91,21 @@ def thesis_test1(tmp_path):
     copy = tmp_path / "paper-test1.yaml"
     copy.write_text(text + "normalisation: {strategy: selective, threshold: 0.1}  # thesis 2.2.2\n")
     return copy
+
+
+def processes_mentioning(text: str) -> list[tuple[int, str]]:
+    """Live processes whose command line contains `text` (zombies excluded)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+            with open(f"/proc/{entry}/stat", encoding="ascii", errors="replace") as f:
+                state = f.read().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if text in cmd and state not in ("Z", "X"):
+            out.append((int(entry), cmd))
+    return out

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from .conftest import REPO, SCENARIOS, failure_context, require_stack
+from .conftest import REPO, SCENARIOS, processes_mentioning, require_stack
 
 PY = sys.executable
 
@@ -84,6 +84,7 @@ def test_swarm_stops_when_an_agent_refuses_its_config_and_nothing_is_armed(tmp_p
     assert "agent-2" in message and "exited with code 2" in message
     assert f"{tmp_path / 'drones' / 'agent-2.yaml'}: failsafe.pose_stale_hold: unknown key" in message
     assert polls, "the SITL status was never read: the 'nothing armed' check saw nothing"
+    assert not processes_mentioning(str(tmp_path)), "the world or an agent outlived the launcher"
     assert not armed_seen, armed_seen
 
 

@@ -12,30 +12,12 @@ import time
 
 import pytest
 
-from .conftest import REPO, require_stack, thesis_test1
+from .conftest import REPO, processes_mentioning as _processes_mentioning, require_stack, thesis_test1
 
 PY = sys.executable
 SIM_KEYS = ("scenario", "algorithm", "trials", "located", "collisions", "keepout_entries",
             "agent_collisions", "median_time_to_locate_s", "max_final_centroid_error_m",
             "min_obstacle_distance_m", "min_agent_separation_m", "eps_m")
-
-
-def _processes_mentioning(text: str) -> list[tuple[int, str]]:
-    """Live processes whose command line contains `text` (zombies excluded)."""
-    out = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/cmdline", "rb") as f:
-                cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
-            with open(f"/proc/{entry}/stat", encoding="ascii", errors="replace") as f:
-                state = f.read().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if text in cmd and state not in ("Z", "X"):
-            out.append((int(entry), cmd))
-    return out
 
 
 def _start(args: list[str]) -> subprocess.Popen:
