@@ -189,6 +189,9 @@ class Vehicle:
         if nav is self.nav:
             return
         entering_hold = nav in (NavState.LOITER, NavState.POSCTL, NavState.ALTCTL)
+        if nav is NavState.LAND:
+            # PX4's AUTO_LAND descends where it is, not at the last hold point.
+            self.hold_target = self.estimated_position(now)
         if entering_hold:
             self.hold_target = self.estimated_position(now)
             if not self.on_ground:

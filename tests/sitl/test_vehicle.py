@@ -276,3 +276,20 @@ def test_losing_the_vision_position_in_the_air_descends():
     assert s.heartbeat_mode() == "LOITER" and not s.v.on_ground
     s.run(1.2, each=vision)                          # vision stopped at 7 s, EKF2_NOAID_TOUT 1 s
     assert s.heartbeat_mode() == "LAND"
+
+
+def test_land_descends_where_it_is_not_where_it_last_held():
+    """PX4's AUTO_LAND lands at the current position; flying offboard away from the takeoff hold
+    point and then landing must not drift back to that point."""
+    s = Sim(params={"MIS_TAKEOFF_ALT": 1.0})
+    s.take_off()
+    s.run(0.3, each=lambda sim: sim.velocity_setpoint(1.0, 0.0, 0.0))
+    assert s.cmd(M.MAV_CMD_DO_SET_MODE, 1 | 128, 6) == M.MAV_RESULT_ACCEPTED  # OFFBOARD
+    s.run(3.0, each=lambda sim: sim.velocity_setpoint(1.0, 0.0, 0.0))
+    s.run(1.0, each=lambda sim: sim.velocity_setpoint(0.0, 0.0, 0.0))
+    here = s.v.dyn.position.copy()
+    assert here[0] > 2.0  # flew north (world +x) well away from the hold point at x = 0
+    assert s.cmd(M.MAV_CMD_NAV_LAND, *[NAN] * 7) == M.MAV_RESULT_ACCEPTED
+    while not s.v.on_ground:
+        s.run(0.05)
+    assert np.hypot(*(s.v.dyn.position[:2] - here[:2])) < 0.2
