@@ -48,6 +48,14 @@ def test_lab_centroid_reaches_target_safely_and_rests(name):
     assert s["max_residual_speed_mps"] < 0.05, s
 
 
+def test_thesis_test1_as_flown_locates_with_agents_apart_and_at_rest():
+    """What `companion swarm` flies: test 1 plus version-2 non-collision keeps agents apart."""
+    s = _run("paper-test1-flight", 2)
+    assert s["located"] == TRIALS and s["collisions"] == 0, s
+    assert s["agent_collisions"] == 0 and s["min_agent_separation_m"] >= MIN_SEPARATION_M, s
+    assert s["max_residual_speed_mps"] < 0.05, s
+
+
 def test_lab_formation_flight_stays_in_the_room_with_agents_apart():
     s = _run("lab-formation-flight", 2, trials=4)
     assert s["left_room"] == 0 and s["agent_collisions"] == 0, s

@@ -18,6 +18,7 @@ EXPECTED = {  # DESIGN.md section 3 and issue 2 item 5
     "paper-test1", "paper-test2", "paper-test3", "paper-test4", "paper-test5", "paper-test6",
     "alg1-limitation", "lab-0", "lab-1", "lab-2", "lab-3", "lab-formation-flight",
     "boundary-ellipse", "boundary-ellipse-delay700", "three-agents",
+    "paper-test1-flight",  # test 1 with the chapter-3 safety suite: what `companion swarm` flies
 }
 
 
