@@ -34,9 +34,10 @@ def solve_moments(S: np.ndarray, degeneracy_tol: float):
     an exact zero determinant). Invalid elements give g = 0. Returns (g (2, *b), valid (*b))."""
     a, b, c, p, q = S[0], S[1], S[2], S[3], S[4]
     half_diff = 0.5 * (a - c)
-    lam_min = 0.5 * (a + c) - np.sqrt(half_diff * half_diff + b * b)
+    bb = b * b
+    lam_min = 0.5 * (a + c) - np.sqrt(half_diff * half_diff + bb)
     valid = lam_min > degeneracy_tol
-    det = a * c - b * b
+    det = a * c - bb
     inv = valid / np.where(valid, det, 1.0)
     # (c p - b q, a q - b p) with the pairs as views: S[2::-2] = (c, a), S[3:5] = (p, q),
     # S[4:2:-1] = (q, p)

@@ -200,8 +200,8 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
     ``repulsion_limit`` [m/s] (Figure 48: not bang-bang).
     """
     nbatch = J.ndim
-    is_sensed = sensed(rel, kappa)
-    if not np.count_nonzero(is_sensed):  # nothing in view anywhere: every entry is deleted, nothing to do
+    is_sensed = sensed(rel, kappa) if mode.shape[0] else None  # no obstacle: nothing to sense
+    if is_sensed is None or not np.count_nonzero(is_sensed):  # nothing in view anywhere: every entry is deleted, nothing to do
         z = np.zeros(mode.shape)
         return AvoidanceResult(mode=np.zeros(mode.shape, np.int8), frame=_unit_frames(frame.shape),
                                barrier=z, in_box=np.zeros(mode.shape, bool),

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from companion.control import (AgentController, ControlParams, Law, LawState, NeighbourObs,
                                SafetyParams, formation_offsets)
+from companion.control.obstacles import sensed
 
 OFF = formation_offsets("circle", 6, 0.5)
 OBS = np.array([[3.0, 0.0], [2.5, 1.0], [3.2, -0.8]])
@@ -134,3 +135,55 @@ def test_absurd_but_finite_input_still_gives_a_finite_capped_command(pts, sig, o
     for k in range(2):
         cmd = ctrl.step(0.02 * k, pos[0], float(J[0]), NeighbourObs(pos[1:], J[1:], np.arange(1, 6)), o)
         assert np.all(np.isfinite(cmd.velocity)) and np.hypot(*cmd.velocity) <= p.max_speed * (1 + 1e-12)
+
+
+def test_agent_step_matches_the_batched_law_when_neighbours_and_obstacles_come_and_go():
+    """The per-agent wrapper keeps buffers between ticks (neighbour rows, last tick's obstacle
+    entries): with the set of neighbours heard changing every tick (contiguous, gapped, none)
+    and the obstacles passed changing (extra ones beyond kappa too), it still gives
+    bit-identical commands and mode tables to one Law.step over the batch."""
+    for alg in (1, 2):
+        p = ControlParams(algorithm=alg, safety=SafetyParams(version=2, boundary=((0, 7), (-3, 3))))
+        rng = np.random.default_rng(10 + alg)
+        pos = OFF + np.array([1.2, 0.1]) + rng.normal(0, 0.05, (6, 2))
+        obs = np.array([[3.0, 0.0], [2.5, 1.0], [3.2, -0.8], [9.0, 9.0]])  # the last never in view
+        ids = np.array([40, 41, 42, 43])
+        M = len(obs)
+        ctrls = [AgentController(p, OFF, i) for i in range(6)]
+        law, state = Law(p), LawState.initial(p, (6, 1))
+        mode = np.zeros((M, 6, 1), np.int8)
+        frame = np.zeros((2, M, 6, 1)); frame[0] = 1.0
+        shared = signal(pos)
+        for k in range(60):
+            J = signal(pos)
+            heard = (rng.random((6, 6)) < 0.7) & ~np.eye(6, dtype=bool)  # heard[j, i]: i hears j
+            if k % 10 == 3:
+                heard[:, 0] = False  # agent 0 hears no one
+            if k % 10 == 5:
+                heard[:, 1] = False
+                heard[2:6, 1] = True  # a contiguous run
+            rel = pos.T[:, None, :, None] - obs.T[:, :, None, None]
+            in_view = sensed(rel, p.kappa)[:, :, 0]  # (M, 6), the world's sensing
+            single = []
+            for i, c in enumerate(ctrls):
+                slots = np.flatnonzero(heard[:, i])
+                pick = in_view[:, i] | (rng.random(M) < 0.5)  # extra entries beyond kappa too
+                order = np.flatnonzero(pick)  # index order, as the simulator passes them (eta sums in it)
+                single.append(c.step(0.02 * k, pos[i], float(J[i]),
+                                     NeighbourObs(pos[slots], shared[slots], slots),
+                                     obs[order], ids[order]))
+            nb = np.concatenate([pos.T, shared[None]])[:, :, None, None]
+            mask = heard.astype(float)[:, :, None]
+            out = law.step(state, pos.T[:, :, None], J[:, None], OFF.T[:, :, None], nb, mask,
+                           OFF.T[:, :, None, None], rel, mode, frame)
+            mode, frame = out.mode, out.frame
+            v_single = np.array([c.velocity for c in single])
+            assert np.array_equal(v_single, out.v[:, :, 0].T), k
+            assert np.array_equal([c.shared_signal for c in single], out.shared[:, 0]), k
+            for i, c in enumerate(ctrls):
+                expect = {int(ids[m]): (int(mode[m, i, 0]), frame[0, m, i, 0], frame[1, m, i, 0])
+                          for m in range(M) if mode[m, i, 0]}
+                assert c.mode_table == expect, (k, i)
+            shared = out.shared[:, 0]
+            pos = pos + 0.02 * v_single
+        assert any(c.mode_table for c in ctrls)  # obstacles were in play
