@@ -106,21 +106,21 @@ def box_geometry(rel, frame, h: float, x_end: float) -> BoxGeometry:
                        auw=auw, d=d)
 
 
+_PAIRS: dict = {}  # (a, b, dtype, ndim) -> read-only constant
+
+
 def _pair(a, b, dtype, ndim: int) -> np.ndarray:
     """Read-only (a, b) shaped (2, 1, ..., 1) to broadcast against (2, *shape) of ``ndim``
     trailing axes; cached (they are built every tick otherwise)."""
     key = (a, b, dtype, ndim)
-    c = _PM_CACHE.get(key)
+    c = _PAIRS.get(key)
     if c is None:
-        if len(_PM_CACHE) > 64:
-            _PM_CACHE.clear()
+        if len(_PAIRS) > 64:
+            _PAIRS.clear()
         c = np.array([a, b], dtype=dtype).reshape((2,) + (1,) * ndim)
         c.flags.writeable = False
-        _PM_CACHE[key] = c
+        _PAIRS[key] = c
     return c
-
-
-_PM_CACHE: dict = {}
 
 
 def _minus_plus(ndim: int) -> np.ndarray:
