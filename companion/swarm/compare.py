@@ -6,8 +6,8 @@ formation centroid's path with the simulator's for the same scenario (no perturb
     scripts/swarm-vs-sim configs/scenarios/lab-1.yaml --mocap-agents 2
 
 Prints the wall times (launch -> start -> every agent offboard -> located) and how far the
-SITL centroid stayed from the simulated one: at equal times after offboard, and as a path
-(nearest point, timing ignored), max and mean [m]. Exit code: that of `companion swarm`.
+SITL centroid stayed from the simulated one, max and mean [m]: as a path (nearest point,
+timing ignored), at equal times after offboard, and at equal times after the best time shift. Exit code: that of `companion swarm`.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from companion.sim.engine import simulate
 from companion.swarm.cli import run_swarm
 from companion.swarm.launcher import DEFAULT_SCENARIO, SwarmOptions
 from companion.swarm.table import LiveDisplay
-from companion.swarm.trajectory import centroid_path, path_distance
+from companion.swarm.trajectory import best_time_shift, centroid_path, path_distance
 
 
 def main() -> int:
@@ -61,11 +61,17 @@ def main() -> int:
     }
     if result.t_all_offboard_s is not None and result.times is not None:
         keep = result.times >= result.t_all_offboard_s
-        d = path_distance(result.times[keep] - result.t_all_offboard_s,
-                          centroid_path(result.positions[keep]),
-                          np.asarray(ref.times), centroid_path(np.asarray(ref.positions[0])))
-        out.update({"centroid_vs_sim_time_max_m": d.time_max_m, "centroid_vs_sim_time_mean_m": d.time_mean_m,
-                    "centroid_vs_sim_path_max_m": d.path_max_m, "centroid_vs_sim_path_mean_m": d.path_mean_m})
+        t = result.times[keep] - result.t_all_offboard_s
+        c = centroid_path(result.positions[keep])
+        rt, rc = np.asarray(ref.times), centroid_path(np.asarray(ref.positions[0]))
+        d0 = path_distance(t, c, rt, rc)
+        shift = best_time_shift(t, c, rt, rc)
+        d = path_distance(t, c, rt, rc, shift_s=shift)
+        out.update({"centroid_vs_sim_path_max_m": d.path_max_m, "centroid_vs_sim_path_mean_m": d.path_mean_m,
+                    "centroid_vs_sim_time_max_m": d0.time_max_m, "centroid_vs_sim_time_mean_m": d0.time_mean_m,
+                    "best_time_shift_s": shift,
+                    "centroid_vs_sim_shifted_time_max_m": d.time_max_m,
+                    "centroid_vs_sim_shifted_time_mean_m": d.time_mean_m})
     if args.json:
         print(json.dumps(out, default=float))
     else:

@@ -85,6 +85,31 @@ class PathDistance:
     path_max_m: float
     path_mean_m: float
     overlap_s: float
+    shift_s: float = 0.0           # the time shift applied to the observed path (see below)
+
+
+def best_time_shift(times: np.ndarray, path: np.ndarray, ref_times: np.ndarray,
+                    ref_path: np.ndarray, max_shift_s: float = 2.0, step_s: float = 0.02) -> float:
+    """The shift s [s] (|s| <= max_shift_s) for which path(t) best matches ref_path(t + s) in
+    mean distance: how much later (s > 0: earlier) the observed swarm followed the same path.
+
+    The SITL agents start offboard within a second of each other and carry some command and
+    telemetry delay; comparing at equal times without this shift measures that skew, not the
+    path."""
+    ok = np.all(np.isfinite(path), axis=1)
+    times, path = times[ok], path[ok]
+    best, best_err = 0.0, math.inf
+    for s in np.arange(-max_shift_s, max_shift_s + step_s / 2, step_s):
+        t = times + s
+        inside = (t >= ref_times[0]) & (t <= ref_times[-1])
+        if inside.sum() < max(2, len(times) // 2):
+            continue
+        rx = np.interp(t[inside], ref_times, ref_path[:, 0])
+        ry = np.interp(t[inside], ref_times, ref_path[:, 1])
+        err = float(np.mean(np.hypot(path[inside, 0] - rx, path[inside, 1] - ry)))
+        if err < best_err - 1e-12:
+            best, best_err = float(s), err
+    return best
 
 
 def _point_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
@@ -102,8 +127,10 @@ def _point_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
 
 
 def path_distance(times: np.ndarray, path: np.ndarray,
-                  ref_times: np.ndarray, ref_path: np.ndarray) -> PathDistance:
-    """Compare an observed centroid path with a reference one (both [s], (T,2) [m])."""
+                  ref_times: np.ndarray, ref_path: np.ndarray, shift_s: float = 0.0) -> PathDistance:
+    """Compare an observed centroid path with a reference one (both [s], (T,2) [m]); the
+    equal-time comparison uses the observed path at times + shift_s."""
+    times = np.asarray(times, dtype=float) + shift_s
     ok = np.all(np.isfinite(path), axis=1)
     times, path = times[ok], path[ok]
     rok = np.all(np.isfinite(ref_path), axis=1)
@@ -121,4 +148,4 @@ def path_distance(times: np.ndarray, path: np.ndarray,
         tmax = tmean = math.nan
     d_path = _point_to_polyline(path, ref_path)
     return PathDistance(tmax, tmean, float(d_path.max()), float(d_path.mean()),
-                        float(max(0.0, hi - lo)))
+                        float(max(0.0, hi - lo)), float(shift_s))

@@ -339,6 +339,11 @@ def test_path_distance_against_a_shifted_and_a_delayed_copy():
     assert d.time_max_m == pytest.approx(0.6)  # one second late at 0.6 m/s
     assert d.path_max_m == pytest.approx(0.0, abs=1e-12)  # but on the same line
     assert d.overlap_s == pytest.approx(10.0)
+    from companion.swarm.trajectory import best_time_shift
+    shift = best_time_shift(t, delayed, t, ref)
+    assert shift == pytest.approx(-1.0, abs=0.021)  # the delayed copy is 1 s behind
+    d = path_distance(t, delayed, t, ref, shift_s=shift)
+    assert d.time_mean_m < 0.02 and d.shift_s == shift
 
 
 # ---------------------------------------------------------------- generated drone configs
