@@ -33,8 +33,8 @@ AGENT_LAND_GRACE_S = 25.0  # SIGTERM -> SIGKILL for an agent that is landing [s]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", type=Path, default=DEFAULT_SCENARIO,
-                        help="scenario YAML (default: thesis test 1, "
-                             "configs/scenarios/paper-test1.yaml, six agents)")
+                        help="scenario YAML (default: thesis test 1 as flown, "
+                             "configs/scenarios/paper-test1-flight.yaml, six agents)")
     parser.add_argument("--agents", type=int, default=None, metavar="N",
                         help="number of agents (circle formations only; default: the scenario's)")
     parser.add_argument("--mocap-agents", type=int, default=0, metavar="K",

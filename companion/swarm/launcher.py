@@ -47,7 +47,12 @@ from companion.swarm.summary import any_collision, eps_for_scenario, evaluate_me
 from companion.swarm.table import AgentView, LiveDisplay, SwarmView
 from companion.swarm.trajectory import TrackRecorder, centroid_path, centroid_speed
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "paper-test1.yaml"
+# Thesis test 1 as it is flown: paper-test1 plus the chapter-3 non-collision (DESIGN section 2:
+# anything that flies runs the safety suite; without it agents merge along the barrier).
+_SCENARIOS = Path(__file__).resolve().parents[2] / "configs" / "scenarios"
+DEFAULT_SCENARIO = (_SCENARIOS / "paper-test1-flight.yaml"
+                    if (_SCENARIOS / "paper-test1-flight.yaml").is_file()
+                    else _SCENARIOS / "paper-test1.yaml")
 
 # Agent phases as the agents publish them (H5's flight status); the launcher only needs to
 # know which mean "waiting for start", "in the mission" and "down".
