@@ -179,6 +179,8 @@ class AgentController:
             ids = id_arr.tolist() if id_arr.dtype.kind in "iu" else [int(i) for i in id_arr]
         if len(ids) != m:
             raise ValueError(f"{m} obstacle positions but {len(ids)} ids")
+        if ids != self._ids and len(set(ids)) != m:
+            raise ValueError(f"obstacle_ids must be distinct, got {ids}")
         if m and not all(map(math.isfinite, obs.ravel().tolist())):
             raise ValueError("obstacle_positions must be finite")
         if ids == self._ids and self._ids_distinct:
@@ -197,9 +199,20 @@ class AgentController:
                     ob_frame[0, j, 0] = e[1]
                     ob_frame[1, j, 0] = e[2]
         ob_rel = p1[:, None] - obs.T[:, :, None]  # (2, M, 1)
+        extra = None
+        if u_extra is not None:
+            extra = np.asarray(u_extra, dtype=float).reshape(2, 1)
+            if not math.isfinite(float(extra.sum())):
+                raise ValueError(f"u_extra must be 2 finite numbers [m/s], got {u_extra!r}")
         r = self._law.step(self._state, p1, np.array([J]), F_own, nb, mask,
-                           F_nb, ob_rel, ob_mode, ob_frame, boundary_on,
-                           None if u_extra is None else np.asarray(u_extra, dtype=float).reshape(2, 1))
+                           F_nb, ob_rel, ob_mode, ob_frame, boundary_on, extra)
+        # The final clamp turns a non-finite vector into zero so that nothing ever commands a
+        # NaN; in flight that would hide a broken law as a silent hover. Say which term broke
+        # (the agent then holds, lands and exits non-zero).
+        if not math.isfinite(sum(float(t.sum()) for t in r.terms.values()) + float(r.shared[0])):
+            bad = [name for name, t in r.terms.items() if not math.isfinite(float(t.sum()))]
+            raise ValueError(f"control law produced a non-finite {', '.join(bad) or 'shared signal'}"
+                             " term (a parameter or input out of range)")
         self.last = r
         modes = r.mode[:, 0].tolist()
         cs, sn = r.frame[:, :, 0].tolist()

@@ -174,6 +174,8 @@ class ControlParams:
             raise ValueError("barrier_min_distance must be below sqrt(rho)")
         if self.goal is not None:
             object.__setattr__(self, "goal", (float(self.goal[0]), float(self.goal[1])))
+            if not all(map(math.isfinite, self.goal)):
+                raise ValueError(f"goal must be 2 finite numbers [m], got {self.goal!r}")
         if not isinstance(self.safety, SafetyParams):
             raise ValueError("safety must be a SafetyParams")
 

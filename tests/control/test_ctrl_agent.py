@@ -187,3 +187,26 @@ def test_agent_step_matches_the_batched_law_when_neighbours_and_obstacles_come_a
             shared = out.shared[:, 0]
             pos = pos + 0.02 * v_single
         assert any(c.mode_table for c in ctrls)  # obstacles were in play
+
+
+def test_a_non_finite_term_is_an_error_naming_it_not_a_silent_hover(monkeypatch):
+    """The final clamp zeroes a non-finite command (nothing may command a NaN), so a broken law
+    would otherwise fly as a silent hover: AgentController must say which term broke."""
+    import companion.control.law as law
+
+    monkeypatch.setattr(law, "normalise_gradient", lambda g, *a: np.full_like(g, np.nan))
+    pos = OFF + np.array([1.0, 0.0])
+    ctrl = AgentController(ControlParams(), OFF, 0)
+    with pytest.raises(ValueError, match="non-finite gradient"):
+        ctrl.step(0.0, pos[0], float(signal(pos[0])), obs_for(pos, 0))
+
+
+def test_bad_goal_extra_velocity_and_duplicate_obstacle_ids_are_refused():
+    with pytest.raises(ValueError, match="goal"):
+        ControlParams(goal=(math.nan, 0.0))
+    pos = OFF + np.array([2.0, 0.0])
+    ctrl = AgentController(ControlParams(), OFF, 0)
+    with pytest.raises(ValueError, match="u_extra"):
+        ctrl.step(0.0, pos[0], float(signal(pos[0])), obs_for(pos, 0), u_extra=[math.nan, 0.0])
+    with pytest.raises(ValueError, match="distinct"):
+        ctrl.step(0.0, pos[0], float(signal(pos[0])), obs_for(pos, 0), OBS[:2], [5, 5])
