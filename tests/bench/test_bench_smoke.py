@@ -56,9 +56,8 @@ def test_quick_run_writes_documented_shape(quick_results):
         assert machine[key], key
     assert set(results["benchmarks"]) == {"control_tick", "batched_sim", "mesh_traffic"}
     for name, bench in results["benchmarks"].items():
-        assert bench["status"] in ("ok", "skipped"), (name, bench["reason"], bench.get("notes"))
-        if bench["status"] == "skipped":
-            assert bench["reason"], f"{name} skipped without a reason"
+        # every piece these three measure has landed: a skip now means a broken import
+        assert bench["status"] == "ok", (name, bench["reason"], bench.get("notes"))
         for key, m in bench["measurements"].items():
             assert m["unit"], f"{key} has no unit"
             assert m["n"] >= 1
