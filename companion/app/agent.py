@@ -42,6 +42,7 @@ from companion.config import DroneConfig
 log = logging.getLogger("companion.agent")
 
 STATUS_PERIOD_S = 10.0   # loop health line in the journal and in `systemctl status`
+LANDED_STATE_WAIT_S = 5.0  # how long to wait at start for the autopilot to say whether it is flying
 
 
 class Phase(str, enum.Enum):
@@ -283,6 +284,17 @@ class Agent:
         self.say(f"autopilot connected, position ({pos[0]:.2f}, {pos[1]:.2f}, {pos[2]:.2f}) m")
         if self._end.is_set():
             return 0
+        deadline = time.monotonic() + LANDED_STATE_WAIT_S  # EXTENDED_SYS_STATE comes at 1 Hz
+        while f.telemetry.landed_state is None and time.monotonic() < deadline and not self._end.is_set():
+            await asyncio.sleep(0.05)
+        if f.telemetry.landed_state is None:
+            self.say("the autopilot reports no landed state: cannot tell whether it is flying", logging.WARNING)
+        if bool(f.telemetry.armed) and f.telemetry.landed_state == "IN_AIR":
+            # Someone else has this vehicle: a pilot who took it over, or PX4's failsafe after an
+            # earlier run of this agent died (systemd restarted us). Never take offboard back.
+            self.say("vehicle already armed and in the air at start: it is not ours (a pilot or a "
+                     "failsafe has it); not commanding it, exiting", logging.ERROR)
+            return 0
 
         # Start barrier: every expected member alive, before anything is armed.
         self.phase = Phase.BARRIER
@@ -304,7 +316,6 @@ class Agent:
 
         # Wait for the swarm's start (or start at once) on the ground.
         self.phase = Phase.READY
-        already_flying = bool(f.telemetry.armed) and f.telemetry.landed_state == "IN_AIR"
         if cfg.start.wait_for_command:
             self.notifier.status("ready: waiting for the swarm's start")
             self.say("ready: waiting for `companion mission start`")
@@ -312,15 +323,28 @@ class Agent:
         if self._end.is_set():
             return 0
 
-        if already_flying:
-            self.say("vehicle already armed and in the air: not arming or taking off again")
-        else:
-            self.phase = Phase.TAKEOFF
-            self.notifier.status("arming and taking off")
-            await f.arm()
-            self.say("armed")
-            await f.takeoff(cfg.altitude_m, cfg.start.takeoff_timeout_s)
-            self.say(f"at altitude {f.telemetry.position[2]:.2f} m")
+        # The pose the law flies on must exist before anything is armed (a mocap stream that
+        # never arrives would otherwise mean hovering in HOLD until the mission timeout).
+        deadline = time.monotonic() + cfg.start.connect_timeout_s
+        while self.pose.latest() is None:
+            if time.monotonic() > deadline:
+                self.say(f"no pose from {cfg.pose_source} within {cfg.start.connect_timeout_s:.0f} s: "
+                         "nothing armed", logging.ERROR)
+                return 1
+            if self._end.is_set():
+                return 0
+            await asyncio.sleep(0.05)
+
+        self.phase = Phase.TAKEOFF
+        self.notifier.status("arming and taking off")
+        await f.arm()
+        self.say("armed")
+        if self._end.is_set():  # SIGTERM or land while arming: do not climb first
+            await f.disarm()
+            self.say("ended while arming: disarmed on the ground")
+            return 0
+        await f.takeoff(cfg.altitude_m, cfg.start.takeoff_timeout_s)
+        self.say(f"at altitude {f.telemetry.position[2]:.2f} m")
         if self._end.is_set():
             return await self._finish(0)
 
@@ -390,10 +414,22 @@ class Agent:
         with contextlib.suppress(Exception):
             self.flight.hold_velocity()
         if self.phase in (Phase.OFFBOARD, Phase.TAKEOFF) or getattr(self.flight.telemetry, "armed", False):
+            # Only the control loop feeds systemd's watchdog; if it is the task that failed,
+            # systemd would kill us mid-landing. The landing is bounded by land_timeout_s.
+            keeper = asyncio.ensure_future(self._feed_systemd_watchdog())
             try:
                 await self._finish(1, "internal error")
             except Exception as e:
                 self.say(f"emergency landing failed: {e!r}", logging.CRITICAL)
+            finally:
+                keeper.cancel()
+
+    async def _feed_systemd_watchdog(self) -> None:
+        if self._wd_interval is None:
+            return
+        while True:
+            self.notifier.watchdog()
+            await asyncio.sleep(self._wd_interval)
 
     # ------------------------------------------------------------------ control loop
 

@@ -19,6 +19,8 @@ from typing import Callable
 
 SendNed = Callable[[float, float, float], None]
 
+TRIP_LOCK_WAIT_S = 0.05  # how long the watchdog waits for a send in progress before sending anyway
+
 
 class NonFiniteVelocity(ValueError):
     """A NaN or infinite velocity reached the gate: refused, zero sent instead."""
@@ -64,12 +66,21 @@ class SetpointGate:
         return self.command(0.0, 0.0, 0.0)
 
     def trip(self, reason: str) -> None:
-        """From any thread: send zero now and refuse everything after, until reopen()."""
-        with self._lock:
+        """From any thread: send zero now and refuse everything after, until reopen().
+
+        If the loop's own send is stuck inside the autopilot call while holding the lock, the
+        watchdog must not wait behind it: after a short wait it sends zero anyway (the autopilot
+        call is thread-safe) so that it can go on and escalate.
+        """
+        got = self._lock.acquire(timeout=TRIP_LOCK_WAIT_S)
+        try:
             self._tripped = True
             self.trip_reason = reason
             if not self._closed:
                 self._send(0.0, 0.0, 0.0)
+        finally:
+            if got:
+                self._lock.release()
 
     def reopen(self) -> None:
         with self._lock:
@@ -77,6 +88,13 @@ class SetpointGate:
             self.trip_reason = None
 
     def close(self) -> None:
-        """No setpoint ever again (offboard is over for this flight)."""
+        """No setpoint ever again (offboard is over for this flight).
+
+        Zero goes out first: MAVSDK re-sends the last setpoint at 20 Hz until it has seen
+        another mode for 3 s, and PX4's offboard-loss fallback is not latched (setpoints that
+        resume re-enter OFFBOARD), so the last setpoint left behind must be a zero.
+        """
         with self._lock:
+            if not self._closed:
+                self._send(0.0, 0.0, 0.0)
             self._closed = True

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion import frames
-from companion.flight.gate import SetpointGate
+from companion.flight.gate import NonFiniteVelocity, SetpointGate
 
 log = logging.getLogger("companion.flight")
 
@@ -244,7 +244,11 @@ class MavsdkFlight:
 
     def set_velocity_world(self, v_world) -> bool:
         """Command a horizontal velocity (vx, vy) [m/s, world] holding altitude; returns whether sent."""
-        ned = frames.world_velocity_to_ned(v_world)  # raises on non-finite
+        try:
+            ned = frames.world_velocity_to_ned(v_world)  # raises on non-finite
+        except ValueError as e:
+            self.gate.zero()  # the last setpoint must not keep streaming
+            raise NonFiniteVelocity(f"refused velocity {v_world!r}: {e}; sent zero") from e
         return self.gate.command(float(ned[0]), float(ned[1]), float(ned[2]))
 
     def hold_velocity(self) -> bool:

@@ -119,11 +119,16 @@ failsafe: {{on_sigterm: {on_sigterm}, pose_stale_land_s: 2.0{failsafe}}}
 start: {{wait_for_command: true, barrier_timeout_s: {barrier_timeout_s}, connect_timeout_s: 20, takeoff_timeout_s: 20}}
 records: {{directory: records}}
 """)
-        env = dict(os.environ, COMPANION_FAULT_INJECTION="1", PYTHONUNBUFFERED="1", **(extra_env or {}))
-        self.agent = self._spawn([sys.executable, "-m", "companion", "run", "--config", str(self.config)], env=env)
-        self.out = Output(self.agent.stdout)
+        self._env = dict(os.environ, COMPANION_FAULT_INJECTION="1", PYTHONUNBUFFERED="1", **(extra_env or {}))
+        self.restart_agent()
         self.operator = None
         self.probe = None
+
+    def restart_agent(self) -> None:
+        """Start the agent process (again, as systemd's Restart= would) on the same vehicle."""
+        self.agent = self._spawn([sys.executable, "-m", "companion", "run", "--config", str(self.config)],
+                                 env=self._env)
+        self.out = Output(self.agent.stdout)
 
     def _spawn(self, argv, env=None) -> subprocess.Popen:
         p = subprocess.Popen(argv, cwd=self.tmp, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,

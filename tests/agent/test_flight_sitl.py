@@ -217,6 +217,19 @@ def flight_pilot_leaving_offboard_wins_and_the_agent_never_reenters_it(flight, t
         if hb is not None and hb.get_srcSystem() == 1:
             assert (hb.custom_mode >> 16) & 0xFF != 6
     assert "landing" not in f.out.text()
+    # systemd restarts the agent (Restart=on-failure): the new process finds the vehicle in
+    # the air and must not take it back from the pilot, start command or not.
+    f.restart_agent()
+    f.out.wait_for("autopilot connected", 20)
+    f.command("start")
+    f.out.wait_for("vehicle already armed and in the air at start: it is not ours", 10)
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline:
+        hb = f.probe.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+        if hb is not None and hb.get_srcSystem() == 1:
+            assert (hb.custom_mode >> 16) & 0xFF != 6, "the restarted agent re-entered OFFBOARD"
+    assert f.wait_exit(10) == 0
+    assert "offboard: flying" not in f.out.text()
 
 
 def flight_autopilot_link_lost_stops_commanding_and_says_so(flight, tmp_path):

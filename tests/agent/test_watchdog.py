@@ -38,9 +38,43 @@ def test_after_a_trip_no_late_setpoint_overrides_the_zero():
     g.trip("stalled")
     assert not g.command(1.0, 0.0, 0.0)
     assert r.sent[-1][1:4] == (0.0, 0.0, 0.0) and g.refused == 1
-    g.close()
+    g.close()                             # closing leaves a zero behind (sent once)
     g.trip("again")                       # closed: nothing at all goes out any more
-    assert len(r.sent) == 2
+    assert len(r.sent) == 3 and r.sent[-1][1:4] == (0.0, 0.0, 0.0)
+
+
+def test_closing_the_gate_leaves_a_zero_as_the_last_setpoint():
+    """MAVSDK re-sends the last setpoint for 3 s after offboard ends, and PX4's offboard-loss
+    fallback is not latched: the setpoint left behind must be zero, not the last velocity."""
+    r = Recorder()
+    g = SetpointGate(r)
+    g.command(1.2, 0.4, 0.0)
+    g.close()
+    g.close()
+    assert [s[1:4] for s in r.sent] == [(1.2, 0.4, 0.0), (0.0, 0.0, 0.0)]
+    assert not g.command(1.0, 0.0, 0.0)
+
+
+def test_trip_does_not_wait_behind_a_send_stuck_in_the_autopilot_call():
+    release = threading.Event()
+    r = Recorder()
+
+    def send(n, e, d):
+        r(n, e, d)
+        if n == 1.0:                      # the loop's send hangs inside the autopilot call
+            release.wait(5.0)
+
+    g = SetpointGate(send)
+    loop = threading.Thread(target=g.command, args=(1.0, 0.0, 0.0), daemon=True)
+    loop.start()
+    time.sleep(0.05)
+    t0 = time.monotonic()
+    g.trip("stalled")
+    waited = time.monotonic() - t0
+    release.set()
+    loop.join(2.0)
+    assert waited < 1.0 and g.tripped
+    assert r.sent[-1][1:4] == (0.0, 0.0, 0.0)
 
 
 def test_watchdog_zeroes_a_blocked_event_loop_within_a_few_periods():
