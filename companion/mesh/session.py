@@ -338,6 +338,13 @@ class Mesh:
                 if last is not None and last[0] == msg.boot and msg.seq <= last[1]:
                     self.stats.dropped[m.STALE_SEQ] += 1
                     return
+                if last is not None and last[0] != msg.boot:
+                    # A new boot id is a restart only once the old boot has gone quiet: a
+                    # replayed or delayed message of another boot must not take over a live peer.
+                    prev = self._peers.get(msg.agent_id)
+                    if prev is not None and now - prev.received_at < self.config.ttl_s:
+                        self.stats.dropped[m.STALE_SEQ] += 1
+                        return
                 self._last_seq[msg.agent_id] = (msg.boot, msg.seq)
                 self._peers[msg.agent_id] = PeerState(msg, now)
                 self.stats.accepted += 1

@@ -98,7 +98,12 @@ def test_old_seq_rejected_restart_accepted(pair):
     b.publish_state(state(2, top, boot=7))       # duplicate
     assert wait_for(lambda: a.stats.dropped[m.STALE_SEQ] >= 2)
     assert a.latest()[2].state.seq == top
-    b.publish_state(state(2, 1, boot=8))         # the agent restarted: new boot, seq from 1
+    dropped = a.stats.dropped[m.STALE_SEQ]
+    b.publish_state(state(2, 1, boot=6))         # another boot while boot 7 is live: a replay
+    assert wait_for(lambda: a.stats.dropped[m.STALE_SEQ] == dropped + 1)
+    assert a.latest()[2].state.boot == 7
+    time.sleep(a.config.ttl_s + 0.05)            # boot 7 goes quiet (a crash) ...
+    b.publish_state(state(2, 1, boot=8))         # ... and the agent restarts: new boot, seq from 1
     assert wait_for(lambda: a.latest()[2].state.boot == 8)
     assert a.latest()[2].state.seq == 1
 
