@@ -123,14 +123,6 @@ class SimResult:
         return self.times, self.positions[trial]
 
 
-def _get(obj, path, default=None):
-    for name in path.split("."):
-        if obj is None:
-            return default
-        obj = obj.get(name) if isinstance(obj, dict) else getattr(obj, name, None)
-    return default if obj is None else obj
-
-
 def setup_from_scenario(scenario, *, trials: int | None = None, seed: int | None = None,
                         algorithm: int | None = None) -> SimSetup:
     """Draw the Monte Carlo trials of a scenario (perturbations of 2.5 / 3.6)."""

@@ -24,16 +24,21 @@ def test_batched_and_per_agent_give_the_same_trajectories(name, seconds):
         assert a.summary == b.summary
 
 
-def test_range_graph_and_drops_run_and_stay_finite():
+def test_range_graph_and_drops_change_who_hears_whom_and_stay_finite():
     sc = load_scenario(SC.format("paper-test1"))
-    st = setup_from_scenario(sc, trials=4, seed=2)
-    st.steps = 300
-    st.graph, st.range_m, st.drop_rate = "range", 2.0, 0.3
-    r = run(st, scenario=sc)
-    assert np.all(np.isfinite(r.positions))
-    st2 = dataclasses.replace(st, graph="all_to_all", drop_rate=0.3)
-    r2 = run(st2, scenario=sc)
-    assert np.all(np.isfinite(r2.positions))
+    base = setup_from_scenario(sc, trials=4, seed=2)
+    base.steps = 300
+    full = run(base, scenario=sc)
+    # 0.6 m: circle neighbours (0.5 m apart) hear each other, opposite agents (1.0 m) do not
+    ranged = run(dataclasses.replace(base, graph="range", range_m=0.6), scenario=sc)
+    lossy = run(dataclasses.replace(base, drop_rate=0.3), scenario=sc)
+    for r in (full, ranged, lossy):
+        assert np.all(np.isfinite(r.positions))
+    assert np.max(np.abs(ranged.positions - full.positions)) > 1e-3
+    assert np.max(np.abs(lossy.positions - full.positions)) > 1e-3
+    # a range wider than the whole swarm is all-to-all
+    wide = run(dataclasses.replace(base, graph="range", range_m=100.0), scenario=sc)
+    assert np.max(np.abs(wide.positions - full.positions)) <= 1e-9
 
 
 def test_simulate_reports_progress_and_eps():
