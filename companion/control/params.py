@@ -102,7 +102,7 @@ class ControlParams:
         20 trials: 20 vs 16; lab (shape [16]): 10/10 vs 0/10 at rest.
     kappa: detection radius [m]; h: half side of the virtual box [m]; rho: repulsion depth in
         squared distance [m^2]; mu: jump-map hysteresis of [12] (switch when
-        |J_{3-q}| <= mu |J_q|); barrier: Table 1 name; signal_scaling: factor (|J|+1)^2 of [17]
+        |J_{3-q}| < mu |J_q|, strict so that it cannot toggle at J = 0; DESIGN writes <=); barrier: Table 1 name; signal_scaling: factor (|J|+1)^2 of [17]
         (used by algorithm 1 only, as in 2.4).
     barrier_min_distance: the barrier is evaluated at no less than this distance [m]: the
         finite cap as z -> 0. barrier_cap: |B| never exceeds this.
