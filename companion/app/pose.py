@@ -2,14 +2,18 @@
 
 - :class:`AutopilotPose`: the autopilot's own LOCAL_POSITION_NED (virtual drones on the SITL
   stub, or a drone that localises itself). World frame via companion.frames in the flight edge.
-- :class:`MocapPose`: this drone's OptiTrack rigid body (NatNet), Motive axes mapped to the world
-  by configuration; each frame is forwarded to PX4 as a vision estimate when configured, and
-  the rigid bodies named in ``sensing.obstacles_from_mocap`` become sensed obstacles.
+- :class:`MocapPose`: this drone's OptiTrack rigid body (NatNet, through
+  companion.mocap.client.NatNetClient), Motive axes mapped to the world by configuration; each
+  tracked frame is forwarded to PX4 as a vision estimate when configured, and the rigid bodies
+  named in ``sensing.obstacles_from_mocap`` become sensed obstacles while fresh.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
+import threading
+import time
 
 import numpy as np
 
@@ -44,130 +48,115 @@ class AutopilotPose:
 
 
 class MocapPose:
-    """This drone's pose from OptiTrack NatNet (multicast or unicast), on a receiver thread.
+    """This drone's pose from OptiTrack NatNet: an adapter over companion.mocap.client.NatNetClient.
 
-    Uses H4's packet parser (companion.mocap.natnet). At open: CONNECT and REQUEST_MODEL_DEFS
-    to the server's command port (names -> ids); frames arrive on the multicast data port (group
-    joined on ``local_address``) or, in unicast, on our command socket (kept alive every 2 s).
-    A frame whose body is not ``tracking_valid`` is ignored, so the pose goes stale and the
-    stale-pose failsafe acts. Motive axes -> world by ``up_axis`` (companion.frames). With
-    ``forward_to_autopilot`` each pose goes to PX4 as a vision estimate (MAVSDK's plugin call is
-    thread-safe: see companion.flight.mavsdk_link).
+    The client (multicast or unicast with keep-alive, names from model definitions, finite and
+    non-zero-quaternion checks, packets from anyone but ``server_address`` dropped and counted in
+    :attr:`stats`) runs in its own asyncio loop on a daemon thread, so ``open()``/``close()`` stay
+    synchronous like every PoseSource, and receive times and vision forwarding do not wait behind
+    the agent's control loop (as the MAVSDK plugin call is thread-safe: companion.flight.mavsdk_link).
+
+    - :meth:`latest`: the last frame in which this drone's body was ``tracking_valid`` (an occluded
+      body's pose ages, so the stale-pose failsafe acts), ``t_rx`` its receive time [s, monotonic].
+    - :meth:`obstacles`: (1000 + index in ``sensing.obstacles_from_mocap``, (2,) world [m]) for each
+      named body tracked within the last ``failsafe.pose_stale_hold_s``: the age after which the
+      agent no longer trusts its own pose is the age after which it no longer trusts an obstacle's.
+    - with ``forward_to_autopilot``, each tracked pose of this drone goes to PX4 as a vision
+      estimate, at most every VISION_PERIOD_S.
     """
 
     def __init__(self, cfg, flight) -> None:
         from companion import frames
+        from companion.mocap.client import NatNetClient, NatNetConfig
 
         self._m = cfg.mocap
         self._flight = flight
-        self._axes = frames.motive_axes(self._m.up_axis)
         self._obstacle_names = tuple(cfg.obstacles_from_mocap)
-        self._ids: dict[str, int] = {}
-        self._latest: PoseSample | None = None
-        self._obstacles: dict[int, np.ndarray] = {}
-        self._stop = None
-        self._threads = []
-        self.frames = 0
+        self.obstacle_max_age_s = float(cfg.failsafe.pose_stale_hold_s)
+        m = self._m
+        self.client = NatNetClient(NatNetConfig(
+            server_address=m.server_address, local_address=m.local_address, multicast_group=m.multicast_group,
+            command_port=m.command_port, data_port=m.data_port, axes=frames.motive_axes(m.up_axis),
+        ), on_frame=self._on_frame)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self.vision_sent = 0
         self.vision_errors = 0
-        self._last_vision_t = 0.0
+        self._last_vision_t = -float("inf")
+
+    @property
+    def stats(self):
+        """The client's counters (packets, frames, dropped by reason: companion.mocap.client.NatNetStats)."""
+        return self.client.stats
+
+    @property
+    def frames(self) -> int:
+        return self.client.stats.frames
 
     def open(self) -> None:
-        import socket
-        import threading
-        import time
-
-        from companion.mocap import natnet
-
-        m = self._m
-        self._stop = threading.Event()
-        self._cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._cmd.bind((m.local_address, 0))
-        self._cmd.settimeout(0.2)
-        self._server = (m.server_address, m.command_port)
-        self._data = None
-        if m.multicast_group:
-            d = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            d.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            d.bind(("", m.data_port))
-            mreq = socket.inet_aton(m.multicast_group) + socket.inet_aton(m.local_address)
-            d.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
-            d.settimeout(0.2)
-            self._data = d
-        self._cmd.sendto(natnet.encode_connect(), self._server)
-        self._cmd.sendto(natnet.encode_request_model_definitions(), self._server)
-        self._version = natnet.NATNET_4_1
-
-        def receive(sock, keepalive: bool) -> None:
-            last_ka = time.monotonic()
-            while not self._stop.is_set():
-                if keepalive and time.monotonic() - last_ka > 2.0:
-                    last_ka = time.monotonic()
-                    try:
-                        self._cmd.sendto(natnet.encode_keepalive(), self._server)
-                        if not self._ids:
-                            self._cmd.sendto(natnet.encode_request_model_definitions(), self._server)
-                    except OSError:
-                        pass
-                try:
-                    data, _ = sock.recvfrom(65536)
-                except (TimeoutError, OSError):
-                    continue
-                try:
-                    self._on_packet(natnet, data)
-                except Exception as e:  # a bad packet is dropped, never a crash
-                    log.debug("NatNet packet dropped: %s", e)
-
-        self._threads = [threading.Thread(target=receive, args=(self._cmd, True), name="natnet-cmd", daemon=True)]
-        if self._data is not None:
-            self._threads.append(threading.Thread(target=receive, args=(self._data, False), name="natnet-data", daemon=True))
-        for t in self._threads:
-            t.start()
-
-    def _on_packet(self, natnet, data: bytes) -> None:
-        import time
-
-        pkt = natnet.split_packet(data)
-        if pkt.message_id == natnet.MSG_SERVER_INFO:
-            info = natnet.parse_server_info(pkt.payload)
-            self._version = getattr(info, "natnet_version", self._version)
-        elif pkt.message_id == natnet.MSG_MODEL_DEFS:
-            self._ids = natnet.parse_model_definitions(pkt.payload, self._version).rigid_body_ids()
-        elif pkt.message_id == natnet.MSG_FRAME_OF_DATA:
-            frame = natnet.parse_frame_of_data(pkt.payload, self._version)
-            now = time.monotonic()
-            own = self._m.rigid_body_id if self._m.rigid_body_id is not None else self._ids.get(self._m.rigid_body_name or "")
-            obstacle_ids = {self._ids.get(n): k for k, n in enumerate(self._obstacle_names)}
-            self.frames += 1
-            for rb in frame.rigid_bodies:
-                if not rb.tracking_valid:
-                    continue
-                p = self._axes.to_world(rb.position)
-                if not np.all(np.isfinite(p)):
-                    continue
-                if own is not None and rb.id == own:
-                    q = self._axes.quat_to_world(rb.orientation)
-                    self._latest = PoseSample(np.asarray(p, dtype=float), now, q.as_wxyz())
-                    if (self._m.forward_to_autopilot and getattr(self._flight, "_mocap", None) is not None
-                            and now - self._last_vision_t >= VISION_PERIOD_S):
-                        self._last_vision_t = now
-                        try:
-                            self._flight.send_vision(p, q, int(time.time() * 1e6))
-                        except Exception:
-                            self.vision_errors += 1
-                elif rb.id in obstacle_ids:
-                    self._obstacles[MOCAP_OBSTACLE_ID_BASE + obstacle_ids[rb.id]] = np.asarray(p[:2], dtype=float)
+        """Start the receiver thread; returns once the sockets are open (OSError naming the address
+        if not). The connect / names exchange with Motive goes on in the background."""
+        loop = asyncio.new_event_loop()
+        thread = threading.Thread(target=loop.run_forever, name="natnet", daemon=True)
+        thread.start()
+        self._loop, self._thread = loop, thread
+        try:
+            asyncio.run_coroutine_threadsafe(self.client.start(wait=False), loop).result(10.0)
+        except BaseException:
+            self.close()
+            raise
 
     def close(self) -> None:
-        if self._stop is not None:
-            self._stop.set()
-        for t in self._threads:
-            t.join(1.0)
-        for s in (getattr(self, "_cmd", None), getattr(self, "_data", None)):
-            if s is not None:
-                s.close()
+        loop, thread = self._loop, self._thread
+        if loop is None or thread is None:
+            return
+        self._loop = self._thread = None
+        try:
+            if thread.is_alive():
+                asyncio.run_coroutine_threadsafe(self.client.stop(), loop).result(2.0)
+        except Exception as e:  # closing must not hide what made us close
+            log.warning("mocap: closing the NatNet client: %r", e)
+        finally:
+            loop.call_soon_threadsafe(loop.stop)
+            thread.join(2.0)
+            if not thread.is_alive():
+                loop.close()
+
+    def _own_id(self) -> int | None:
+        m = self._m
+        if m.rigid_body_id is not None:
+            return m.rigid_body_id
+        return self.client.body_id(m.rigid_body_name) if m.rigid_body_name else None
+
+    def _on_frame(self, poses, now: float) -> None:
+        """In the client's loop, per frame: forward this drone's tracked pose as a vision estimate."""
+        if not self._m.forward_to_autopilot or getattr(self._flight, "_mocap", None) is None:
+            return
+        own = self._own_id()
+        body = poses.get(own) if own is not None else None
+        if body is None or not body.tracking_valid or now - self._last_vision_t < VISION_PERIOD_S:
+            return
+        self._last_vision_t = now
+        try:
+            self._flight.send_vision(body.position, body.orientation, int(time.time() * 1e6))
+            self.vision_sent += 1
+        except Exception as e:
+            self.vision_errors += 1
+            if self.vision_errors in (1, 10, 100, 1000):
+                log.warning("mocap: vision estimate to the autopilot failed (%d so far): %r", self.vision_errors, e)
 
     def latest(self) -> PoseSample | None:
-        return self._latest
+        own = self._own_id()
+        body = self.client.latest(own) if own is not None else None   # tracked frames only
+        if body is None:
+            return None
+        return PoseSample(np.array(body.position, dtype=float), body.received_at, body.orientation.as_wxyz())
 
     def obstacles(self) -> list[tuple[int, np.ndarray]]:
-        return list(self._obstacles.items())
+        now = time.monotonic()
+        out = []
+        for k, name in enumerate(self._obstacle_names):
+            body = self.client.latest(name)
+            if body is not None and now - body.received_at <= self.obstacle_max_age_s:
+                out.append((MOCAP_OBSTACLE_ID_BASE + k, np.array(body.position[:2], dtype=float)))
+        return out

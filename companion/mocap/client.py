@@ -12,7 +12,9 @@ Sockets (all UDP, on the configured local interface address):
   the group with IP_ADD_MEMBERSHIP on ``local_address``.
 
 Every datagram goes through :mod:`companion.mocap.natnet`; a truncated or garbage
-packet is counted in :attr:`NatNetClient.stats` and dropped, never raised.
+packet is counted in :attr:`NatNetClient.stats` and dropped, never raised. A datagram
+whose sender IP is not ``server_address`` is dropped unread (``dropped["foreign_sender"]``):
+only the configured Motive may move a drone's pose.
 
 Staleness is the caller's call: each pose carries ``received_at`` (this process'
 ``time.monotonic()``), Motive's frame number and timestamp, and Motive's own latency;
@@ -29,6 +31,7 @@ import struct
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -111,10 +114,18 @@ class _Receiver(asyncio.DatagramProtocol):
 
 
 class NatNetClient:
-    """``async with NatNetClient(cfg) as mocap: pose = mocap.latest("RP1")``."""
+    """``async with NatNetClient(cfg) as mocap: pose = mocap.latest("RP1")``.
 
-    def __init__(self, config: NatNetConfig):
+    on_frame(poses, received_at): called in the client's loop after each frame of data is
+    stored, with that frame's bodies (every finite one, tracked or not) by streaming id;
+    an exception in it is counted (``dropped["on_frame_error"]``) and logged, never raised.
+    """
+
+    def __init__(self, config: NatNetConfig,
+                 on_frame: Callable[[dict[int, "RigidBodyPose"], float], None] | None = None):
         self.config = config
+        self.on_frame = on_frame
+        self._server_ip: str | None = None
         self.stats = NatNetStats()
         self.server_info: nn.ServerInfo | None = None
         self.model_definitions: nn.ModelDefinitions | None = None
@@ -128,19 +139,26 @@ class NatNetClient:
         self._models_event: asyncio.Event | None = None
         self._frame_event: asyncio.Event | None = None
         self._keepalive_task: asyncio.Task | None = None
+        self._handshake_task: asyncio.Task | None = None
         self._last_model_request = 0.0
 
     # ------------------------------------------------------------------ lifecycle
 
-    async def start(self) -> "NatNetClient":
+    async def start(self, *, wait: bool = True) -> "NatNetClient":
         """Open sockets, connect, wait (up to connect_timeout_s) for server info and names.
 
         A server that does not answer connect is not fatal (a multicast stream may still
         flow): the version falls back to the configured one or 4.1, and it is logged.
-        Raises OSError naming the address when a socket cannot be opened.
+        Raises OSError naming the address when a socket cannot be opened (or
+        ``server_address`` does not resolve). wait=False: return once the sockets are open;
+        the connect / model-definitions exchange goes on in a task of this loop.
         """
         loop = asyncio.get_running_loop()
         cfg = self.config
+        try:
+            self._server_ip = socket.gethostbyname(cfg.server_address)
+        except OSError as e:
+            raise OSError(f"mocap: cannot resolve the NatNet server_address {cfg.server_address!r}: {e}") from e
         self._server_info_event = asyncio.Event()
         self._models_event = asyncio.Event()
         self._frame_event = asyncio.Event()
@@ -157,6 +175,18 @@ class NatNetClient:
             data_sock = _multicast_socket(cfg.multicast_group, cfg.data_port, cfg.local_address)
             transport, _ = await loop.create_datagram_endpoint(lambda: _Receiver(self, "data"), sock=data_sock)
             self._transports.append(transport)
+        if not cfg.multicast_group:
+            self._keepalive_task = asyncio.create_task(self._keepalive(), name="natnet-keepalive")
+        initial_done = asyncio.Event()
+        self._handshake_task = asyncio.create_task(self._handshake(initial_done), name="natnet-handshake")
+        if wait:
+            await initial_done.wait()
+        return self
+
+    async def _handshake(self, initial_done: asyncio.Event) -> None:
+        """Connect, then ask for names; a lost reply is asked again every connect_timeout_s
+        (at least 1 s) until names arrive, so a body configured by name is found later."""
+        cfg = self.config
         self._send(nn.encode_connect("companion", cfg.natnet_version or nn.NATNET_4_1))
         try:
             await asyncio.wait_for(self._server_info_event.wait(), cfg.connect_timeout_s)
@@ -168,20 +198,24 @@ class NatNetClient:
             try:
                 await asyncio.wait_for(self._models_event.wait(), cfg.connect_timeout_s)
             except asyncio.TimeoutError:
-                log.warning("mocap: no model definitions from %s:%d: rigid bodies are known by id only",
-                            cfg.server_address, cfg.command_port)
-        if not cfg.multicast_group:
-            self._keepalive_task = asyncio.create_task(self._keepalive(), name="natnet-keepalive")
-        return self
+                log.warning("mocap: no model definitions from %s:%d: rigid bodies are known by id only "
+                            "(asking again)", cfg.server_address, cfg.command_port)
+        initial_done.set()
+        while cfg.request_model_definitions and not self._models_event.is_set():
+            await asyncio.sleep(max(1.0, cfg.connect_timeout_s))
+            if not self._models_event.is_set():
+                self.request_model_definitions()
 
     async def stop(self) -> None:
-        if self._keepalive_task is not None:
-            self._keepalive_task.cancel()
-            try:
-                await self._keepalive_task
-            except asyncio.CancelledError:
-                pass
-            self._keepalive_task = None
+        for task in (self._handshake_task, self._keepalive_task):
+            if task is not None:
+                task.cancel()
+                try:
+                    await task
+                except asyncio.CancelledError:
+                    pass
+        self._handshake_task = None
+        self._keepalive_task = None
         for t in self._transports:
             t.close()
         self._transports.clear()
@@ -262,6 +296,12 @@ class NatNetClient:
     def _on_datagram(self, data: bytes, addr) -> None:
         now = time.monotonic()
         self.stats.packets += 1
+        if addr is None or addr[0] != self._server_ip:
+            self.stats.dropped["foreign_sender"] += 1
+            if self.stats.dropped["foreign_sender"] in (1, 10, 100, 1000):
+                log.warning("mocap: dropped a packet from %s, not the server %s (%d so far)", addr,
+                            self._server_ip, self.stats.dropped["foreign_sender"])
+            return
         try:
             pkt = nn.split_packet(data)
             if pkt.message_id == nn.MSG_FRAME_OF_DATA:
@@ -295,6 +335,7 @@ class NatNetClient:
         clock = self.server_info.clock_hz if self.server_info else None
         latency = frame.latency_s(clock)
         axes = self.config.axes
+        poses: dict[int, RigidBodyPose] = {}
         for rb in frame.rigid_bodies:
             if not nn.is_finite_sample(rb) or rb.orientation.norm() < 1e-6:
                 self.stats.dropped["non_finite_body"] += 1
@@ -312,6 +353,7 @@ class NatNetClient:
                 received_at=now,
             )
             self._raw[rb.id] = pose
+            poses[rb.id] = pose
             if rb.tracking_valid:
                 self._valid[rb.id] = pose
             else:
@@ -320,6 +362,15 @@ class NatNetClient:
             self.request_model_definitions()
         if self._frame_event is not None:
             self._frame_event.set()
+        if self.on_frame is not None:
+            try:
+                self.on_frame(poses, now)
+            except Exception as e:  # a consumer's bug must not stop the stream
+                self.stats.dropped["on_frame_error"] += 1
+                self.stats.last_error = f"on_frame: {e!r}"
+                if self.stats.dropped["on_frame_error"] in (1, 10, 100, 1000):
+                    log.warning("mocap: on_frame callback failed (%d so far): %r",
+                                self.stats.dropped["on_frame_error"], e)
 
 
 def _multicast_socket(group: str, port: int, interface: str) -> socket.socket:

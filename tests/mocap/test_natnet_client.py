@@ -215,3 +215,58 @@ def test_sitl_process_virtual_optitrack_round_trip():
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def test_packets_from_a_sender_other_than_the_server_are_dropped_and_counted():
+    """A well-formed frame from another host (127.0.0.2 here) must not move a body."""
+    async def main():
+        world, server, cfg = await _serve(False)
+        try:
+            async with NatNetClient(cfg) as mocap:
+                await mocap.wait_for_body("RP1", 3.0)
+                addr = mocap._command.get_extra_info("sockname")
+                spoof = nn.encode_frame_of_data(nn.FrameOfData(1, (nn.RigidBodySample(
+                    1, (9.0, 9.0, 9.0), frames.Quaternion.identity(), 0.0, True),)))
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                    s.bind(("127.0.0.2", 0))
+                    for _ in range(5):
+                        s.sendto(spoof, addr)
+                        await asyncio.sleep(0.01)
+                await asyncio.sleep(0.05)
+                assert mocap.stats.dropped["foreign_sender"] == 5
+                for body in (mocap.latest("RP1"), mocap.latest("RP1", tracked_only=False)):
+                    assert np.allclose(body.position, world.positions[1], atol=1e-6)
+                # the same frame from the server's address is read (the filter is by sender, not content)
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                    s.bind(("127.0.0.1", 0))
+                    s.sendto(spoof, addr)
+                    await asyncio.sleep(0.002)
+                assert mocap.stats.dropped["foreign_sender"] == 5
+        finally:
+            await server.stop()
+
+    asyncio.run(main())
+
+
+def test_on_frame_sees_each_frame_and_a_failing_callback_is_counted():
+    async def main():
+        world, server, cfg = await _serve(True)
+        seen = []
+
+        def on_frame(poses, now):
+            seen.append((sorted(poses), now))
+            if len(seen) % 2:
+                raise RuntimeError("consumer bug")
+
+        try:
+            async with NatNetClient(cfg, on_frame=on_frame) as mocap:
+                await mocap.wait_for_body("RP1", 3.0)
+                await asyncio.sleep(0.1)
+                assert len(seen) == mocap.stats.frames and len(seen) > 5
+                assert seen[-1][0] == [1, 2]
+                assert mocap.stats.dropped["on_frame_error"] == (len(seen) + 1) // 2
+                assert mocap.latest("RP1").age_s() < 0.05          # the stream goes on
+        finally:
+            await server.stop()
+
+    asyncio.run(main())
