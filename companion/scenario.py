@@ -93,11 +93,14 @@ DEFAULTS: dict[str, Any] = {
     "memory": 5,  # own past samples in the least squares (2.2.1; Table 2 "num saved")
     "min_sample_spacing": 0.05,  # store a new own sample only after moving this far [m]
     "normalisation": {
-        # saturate = g / max(|g|, t): 2.2.2's intent made continuous. The printed selective rule
-        # (g/|g| above t, g below) leaves shape [16] and some test-1 trials moving for ever
-        # (test 1, 1000 trials at rest: selective 994, saturate 1000; lab-0: 0/10 vs 10/10), so
-        # it is the default by the numbers (DESIGN section 2). selective | always | never | saturate
-        "strategy": "saturate",
+        # selective (2.2.2 as printed) by default. The continuous saturate g / max(|g|, t) rests
+        # better in the delay-free simulator (test 1, 1000 trials: 1000 vs 994 at rest; shape
+        # [16] in the lab: 10/10 vs 0/10), but near the target it is a position gain of
+        # 2 alpha / t (36 1/s at alpha 1.8): with a tick or two of telemetry and neighbour
+        # delay in flight the swarm rings and never rests (SITL, test 1: residual 0.45-1.06 m/s
+        # after 60-120 s, against located in 14-20 s with selective). Files with a small alpha
+        # (the lab, 0.5) choose saturate. selective | always | never | saturate
+        "strategy": "selective",
         "threshold": 0.1,
     },
     "avoidance": {

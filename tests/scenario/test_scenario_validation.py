@@ -76,7 +76,7 @@ def test_base_loads_with_the_stable_keys(tmp_path):
         0.02, 60.0, 20, 0.1, 1)
     # additions take the documented defaults
     assert sc.safety.version == DEFAULTS["safety"]["version"] == 0
-    assert sc.normalisation.strategy == "saturate" and sc.normalisation.threshold == 0.1
+    assert sc.normalisation.strategy == "selective" and sc.normalisation.threshold == 0.1
     assert sc.success.tolerance_m is None and sc.dynamics.delay_s == 0.0
     assert sc.comms.graph == "all_to_all"
 
