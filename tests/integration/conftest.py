@@ -38,9 +38,10 @@ def missing_pieces(modules=STACK) -> list[str]:
 
 
 def require_stack(*extra: str) -> None:
+    """Every piece has landed: a missing one is a broken import, which must fail, not skip."""
     missing = missing_pieces(STACK + extra)
     if missing:
-        pytest.skip("not landed yet: " + "; ".join(missing))
+        pytest.fail("cannot import the stack: " + "; ".join(missing))
 
 
 def report(name: str, **numbers) -> None:
@@ -74,23 +75,16 @@ def failure_context(result) -> str:
 
 
 def thesis_test1(tmp_path):
-    """Thesis test 1 with the thesis' own normalisation (2.2.2: g/|g| when |g| >= 0.1, else g).
-
-    The shipped file may choose another strategy as its default; near the target `saturate`
-    is a position gain of 2 alpha / 0.1 = 36 1/s here, which the real-time loop (50 Hz, one or
-    two ticks of telemetry and neighbour age) does not survive: measured, the swarm reaches
-    the target and never comes to rest (residual 0.45-0.7 m/s after 60-90 s), where selective
-    rests in about 20 s. This test flies the thesis' reading, so it checks the stack."""
+    """Thesis test 1 as shipped, with the thesis' own normalisation (2.2.2: g/|g| when
+    |g| >= 0.1, else g), the scenario default. `saturate` would be a position gain of
+    2 alpha / 0.1 = 36 1/s near the target, which the real-time loop (50 Hz, one or two ticks
+    of telemetry and neighbour age) does not survive: measured, the swarm reached the target
+    and never came to rest (residual 0.45-0.7 m/s after 60-90 s); selective rests in ~20 s."""
     from companion.scenario import load_scenario
 
     path = SCENARIOS / "paper-test1.yaml"
-    if load_scenario(path).normalisation.strategy == "selective":
-        return path
-    text = path.read_text()
-    assert "normalisation:" not in text, "the file sets a normalisation: edit this helper"
-    copy = tmp_path / "paper-test1.yaml"
-    copy.write_text(text + "normalisation: {strategy: selective, threshold: 0.1}  # thesis 2.2.2\n")
-    return copy
+    assert load_scenario(path).normalisation.strategy == "selective", "see the docstring"
+    return path
 
 
 def processes_mentioning(text: str) -> list[tuple[int, str]]:
