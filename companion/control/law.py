@@ -7,7 +7,7 @@
            (+ go-to-point 3.3) (+ eta of algorithm 2 [18]/[19] with traps (a), (b) handled)
     -> clamp to max_speed -> safety suite (3.2) -> clamp again.
 
-The simulator calls ``control_step`` with batch = (agents, trials); ``AgentController`` with
+The simulator calls ``Law.step`` with batch = (agents, trials); ``AgentController`` with
 batch = (1,). Same function, same numbers. Layout: ``companion.control.layout``.
 """
 

@@ -90,7 +90,9 @@ def _send_and_watch(mesh: Mesh, args: argparse.Namespace) -> dict:
     deadline = t_open + max(0.0, args.discover)
     while time.monotonic() < deadline:
         seen = _present(mesh)
-        if seen and (args.agent is None or args.agent in seen) and mesh.latest():
+        wanted = {args.agent} if args.agent is not None else seen
+        # go once every agent addressed has been heard from (its phase before is then known)
+        if seen and wanted and wanted <= set(mesh.latest()):
             break
         time.sleep(0.05)
     before = _present(mesh)
