@@ -15,6 +15,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+from companion.swarm.ports import PortAllocator
+
 
 @dataclass
 class CountingProxy:
@@ -94,12 +96,6 @@ class CountingProxy:
             t.join(timeout=1.0)
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def zenoh_peer_config(listen: list[str], connect: list[str]):
     """Peer mode, loopback endpoints only, no multicast or gossip scouting (team rule)."""
     import json
@@ -130,7 +126,8 @@ def measure_wire_cost(payload: bytes, key: str, rate_hz: float, duration_s: floa
     """Publish `payload` on `key` at `rate_hz` for `duration_s`; count the proxy's bytes."""
     import zenoh
 
-    pub_port = free_port()
+    with PortAllocator() as ports:   # the swarm's allocator: checked free, never reused
+        pub_port = ports.one()
     pub = zenoh.open(zenoh_peer_config([f"tcp/127.0.0.1:{pub_port}"], []))
     proxy = CountingProxy(pub_port).start()
     sub_session = zenoh.open(zenoh_peer_config([], [f"tcp/127.0.0.1:{proxy.port}"]))

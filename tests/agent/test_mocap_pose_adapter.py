@@ -4,13 +4,13 @@ obstacles age out after failsafe.pose_stale_hold_s, vision goes to the autopilot
 VISION_PERIOD_S, and a failing vision call is counted, never raised."""
 
 import asyncio
-import socket
 import time
 
 import numpy as np
 import pytest
 
 from companion import frames
+from companion.swarm.ports import PortAllocator
 from companion.app.pose import MOCAP_OBSTACLE_ID_BASE, VISION_PERIOD_S, MocapPose
 from companion.config import parse_drone_config
 
@@ -18,20 +18,17 @@ from .sitl_harness import REPO
 
 sitl_natnet = pytest.importorskip("sitl.natnet")
 
+# the project's allocator: never the same port twice, free for TCP and UDP, below the
+# ephemeral range; reservations released at once so that the servers can bind them
+PORTS = PortAllocator()
+
+
+def _ports(n):
+    ports = PORTS.many(n)
+    PORTS.release()
+    return ports
+
 HOLD_S = 0.3
-
-
-def free_udp_ports(n):
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 class World:
@@ -81,7 +78,7 @@ def config(cmd, data, *, multicast, forward=False):
 
 def run_with_server(multicast, body):
     async def main():
-        cmd, data = free_udp_ports(2)
+        cmd, data = _ports(2)
         world = World()
         server = sitl_natnet.NatNetServer(world.definitions, world.bodies, command_port=cmd, data_port=data,
                                           multicast=multicast, rate_hz=200.0)
@@ -199,7 +196,7 @@ def test_failing_vision_call_is_counted_and_the_pose_goes_on():
 
 
 def test_open_names_the_address_it_cannot_bind_and_close_is_idempotent():
-    cmd, data = free_udp_ports(2)
+    cmd, data = _ports(2)
     cfg = config(cmd, data, multicast=False)
     import dataclasses
     bad = dataclasses.replace(cfg, mocap=dataclasses.replace(cfg.mocap, local_address="192.0.2.1"))

@@ -15,25 +15,23 @@ import numpy as np
 import pytest
 
 from companion import frames
+from companion.swarm.ports import PortAllocator
 from companion.mocap import natnet as nn
 from companion.mocap.client import NatNetClient, NatNetConfig
 
 sitl_natnet = pytest.importorskip("sitl.natnet")
 
+# the project's allocator: never the same port twice, free for TCP and UDP, below the
+# ephemeral range; reservations released at once so that the servers can bind them
+PORTS = PortAllocator()
+
+
+def _ports(n):
+    ports = PORTS.many(n)
+    PORTS.release()
+    return ports
+
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def free_udp_ports(n):
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 class World:
@@ -57,7 +55,7 @@ class World:
 
 
 async def _serve(multicast: bool, **server_kw):
-    cmd_port, data_port = free_udp_ports(2)
+    cmd_port, data_port = _ports(2)
     world = World()
     server = sitl_natnet.NatNetServer(world.definitions, world.bodies, command_port=cmd_port, data_port=data_port,
                                       multicast=multicast, rate_hz=200.0, **server_kw)
@@ -171,7 +169,7 @@ def struct_nan_frame():
 
 def test_no_server_is_not_fatal_and_wait_says_what_it_saw():
     async def main():
-        cmd_port, data_port = free_udp_ports(2)
+        cmd_port, data_port = _ports(2)
         cfg = NatNetConfig(command_port=cmd_port, data_port=data_port, connect_timeout_s=0.2)
         async with NatNetClient(cfg) as mocap:
             assert mocap.server_info is None and mocap.version == nn.NATNET_4_1
@@ -184,10 +182,9 @@ def test_no_server_is_not_fatal_and_wait_says_what_it_saw():
 def test_sitl_process_virtual_optitrack_round_trip():
     """`sitl --natnet` in its own process group on free ports: our client reads each vehicle's
     body where the ready line says the vehicle starts."""
-    cmd_port, data_port = free_udp_ports(2)
-    mav = free_udp_ports(2)
-    if mav[1] != mav[0] + 1:
-        mav = [mav[0], mav[0] + 1]
+    cmd_port, data_port = _ports(2)
+    mav = PORTS.block(2)  # consecutive: vehicle i sends to base + i
+    PORTS.release()
     proc = subprocess.Popen(
         [sys.executable, "-m", "sitl.cli", "--vehicles", "2", "--base-port", str(mav[0]), "--natnet",
          "--natnet-command-port", str(cmd_port), "--natnet-data-port", str(data_port), "--control-port", "0"],
