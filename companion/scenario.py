@@ -130,11 +130,27 @@ DEFAULTS: dict[str, Any] = {
     "dynamics": {
         "lag_s": 0.0,  # first-order velocity lag time constant [s]
         "delay_s": 0.0,  # transport delay of the command [s] (thesis measured ~0.7)
+        "sensing_delay_s": 0.0,  # age of the pose the law sees [s] (mocap, radio, telemetry)
+        "jitter_s": 0.0,  # each step both delays grow by a uniform draw in [0, jitter_s] [s]
     },
     "comms": {
         "graph": "all_to_all",  # all_to_all | range
         "range_m": None,  # required for graph: range [m]
         "drop_rate": 0.0,  # probability a neighbour's message is lost per step
+        # steps a neighbour's message takes: 1 (realistic: a distributed loop hears the previous
+        # tick) or 0 (the thesis' idealised same-tick neighbours of its chapter-2 figures)
+        "delay_steps": 1,
+    },
+    "compensation": {
+        # predictor feedback (companion.control.delay): formation, avoidance and safety act at
+        # the position each agent will have when its command takes effect. false: the thesis'
+        # law as printed
+        "enabled": True,
+        "prior_delay_s": 0.1,  # dead time assumed until it is measured [s]
+        "max_delay_s": 1.5,  # the largest dead time considered [s]
+        "estimate": True,  # measure the dead time online from commanded vs measured velocity
+        "neighbour_horizon_s": 0.5,  # longest extrapolation of a neighbour's position [s]
+        "braking_decel": 2.0,  # deceleration the airframe brakes with [m/s^2]
     },
     "reference": None,  # {kind: ellipse, ...}: follow a path instead of the gradient (3.2.1.3)
     "sim": {
@@ -271,6 +287,8 @@ class SafetySpec:
 class DynamicsSpec:
     lag_s: float
     delay_s: float
+    sensing_delay_s: float = 0.0
+    jitter_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -278,6 +296,17 @@ class CommsSpec:
     graph: str
     range_m: float | None
     drop_rate: float
+    delay_steps: int = 1
+
+
+@dataclass(frozen=True)
+class CompensationSpec:
+    enabled: bool
+    prior_delay_s: float
+    max_delay_s: float
+    estimate: bool
+    neighbour_horizon_s: float
+    braking_decel: float
 
 
 @dataclass(frozen=True)
@@ -329,6 +358,7 @@ class Scenario:
     safety: SafetySpec
     dynamics: DynamicsSpec
     comms: CommsSpec
+    compensation: CompensationSpec
     reference: ReferenceSpec | None
     sim: SimSpec
     success: SuccessSpec
@@ -493,7 +523,7 @@ class _Parser:
             raise self.fail(key, f"must be < {lt:g}, got {v!r}")
         return x
 
-    def integer(self, v: Any, key: str, *, min: int | None = None) -> int:
+    def integer(self, v: Any, key: str, *, min: int | None = None, max: int | None = None) -> int:
         if isinstance(v, bool) or not isinstance(v, int):
             if isinstance(v, float) and v.is_integer():
                 v = int(v)
@@ -501,6 +531,8 @@ class _Parser:
                 raise self.fail(key, f"expected an integer, got {_type_name(v)} {v!r}")
         if min is not None and v < min:
             raise self.fail(key, f"must be >= {min}, got {v}")
+        if max is not None and v > max:
+            raise self.fail(key, f"must be <= {max}, got {v}")
         return v
 
     def boolean(self, v: Any, key: str) -> bool:
@@ -573,6 +605,7 @@ class _Parser:
         safety = self.safety(d["safety"], agents.count)
         dynamics = self.dynamics(d["dynamics"])
         comms = self.comms(d["comms"])
+        compensation = self.compensation(d["compensation"])
         reference = self.reference(d["reference"])
         sim = self.sim(d["sim"])
         success = self.success(d["success"])
@@ -581,7 +614,7 @@ class _Parser:
             algorithm=algorithm, signal=signal, obstacles=obstacles, agents=agents, gains=gains,
             memory=memory, min_sample_spacing=spacing, normalisation=norm, avoidance=avoidance,
             max_speed=max_speed, boundary=boundary, safety=safety, dynamics=dynamics,
-            comms=comms, reference=reference, sim=sim, success=success, raw=doc,
+            comms=comms, compensation=compensation, reference=reference, sim=sim, success=success, raw=doc,
         )
         self.cross_checks(sc)
         return sc
@@ -776,8 +809,27 @@ class _Parser:
 
     def dynamics(self, v: Any) -> DynamicsSpec:
         d = self.mapping(v, "dynamics", DEFAULTS["dynamics"])
-        return DynamicsSpec(lag_s=self.number(d["lag_s"], "dynamics.lag_s", min=0.0),
-                            delay_s=self.number(d["delay_s"], "dynamics.delay_s", min=0.0))
+        return DynamicsSpec(
+            lag_s=self.number(d["lag_s"], "dynamics.lag_s", min=0.0, max=10.0),
+            delay_s=self.number(d["delay_s"], "dynamics.delay_s", min=0.0, max=10.0),
+            sensing_delay_s=self.number(d["sensing_delay_s"], "dynamics.sensing_delay_s", min=0.0,
+                                        max=10.0),
+            jitter_s=self.number(d["jitter_s"], "dynamics.jitter_s", min=0.0, max=10.0))
+
+    def compensation(self, v: Any) -> CompensationSpec:
+        d = self.mapping(v, "compensation", DEFAULTS["compensation"])
+        out = CompensationSpec(
+            enabled=self.boolean(d["enabled"], "compensation.enabled"),
+            prior_delay_s=self.number(d["prior_delay_s"], "compensation.prior_delay_s", min=0.0),
+            max_delay_s=self.number(d["max_delay_s"], "compensation.max_delay_s", gt=0.0, max=10.0),
+            estimate=self.boolean(d["estimate"], "compensation.estimate"),
+            neighbour_horizon_s=self.number(d["neighbour_horizon_s"],
+                                            "compensation.neighbour_horizon_s", min=0.0, max=10.0),
+            braking_decel=self.number(d["braking_decel"], "compensation.braking_decel", gt=0.0))
+        if out.prior_delay_s > out.max_delay_s:
+            raise self.fail("compensation.prior_delay_s",
+                            f"must be <= max_delay_s ({out.max_delay_s:g} s), got {out.prior_delay_s:g}")
+        return out
 
     def comms(self, v: Any) -> CommsSpec:
         d = self.mapping(v, "comms", DEFAULTS["comms"])
@@ -786,7 +838,8 @@ class _Parser:
         if graph == "range" and range_m is None:
             raise self.fail("comms.range_m", "graph: range needs range_m [m]")
         return CommsSpec(graph=graph, range_m=range_m,
-                         drop_rate=self.number(d["drop_rate"], "comms.drop_rate", min=0.0, lt=1.0))
+                         drop_rate=self.number(d["drop_rate"], "comms.drop_rate", min=0.0, lt=1.0),
+                         delay_steps=self.integer(d["delay_steps"], "comms.delay_steps", min=0, max=100))
 
     def reference(self, v: Any) -> ReferenceSpec | None:
         if v is None:
@@ -893,6 +946,7 @@ def _build_control_params(sc: Scenario, algorithm: int, agent: int | None = None
     """
     if algorithm not in ALGORITHMS:
         raise ConfigError(sc.path, "algorithm", f"must be 1 or 2, got {algorithm!r}")
+    from companion.control.delay import CompensationParams
     from companion.control.params import ControlParams, SafetyParams
 
     import dataclasses
@@ -937,6 +991,11 @@ def _build_control_params(sc: Scenario, algorithm: int, agent: int | None = None
             goal=sc.agents.center if rotating else None,
             goal_gain=sc.agents.center_gain,
             safety=safety,
+            compensation=CompensationParams(
+                enabled=sc.compensation.enabled, prior_delay_s=sc.compensation.prior_delay_s,
+                max_delay_s=sc.compensation.max_delay_s, estimate=sc.compensation.estimate,
+                neighbour_horizon_s=sc.compensation.neighbour_horizon_s,
+                braking_decel=sc.compensation.braking_decel),
         )
     except ValueError as exc:  # the core's own checks: name the scenario key
         msg = str(exc)

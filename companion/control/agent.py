@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.control.delay import extrapolate_neighbours
 from companion.control.formation import rotated_offsets
 from companion.control.law import Law, LawState, StepResult
 from companion.control.params import ControlParams
@@ -22,11 +23,17 @@ class NeighbourObs:
 
     positions: (K, 2) [m, world]; signal: (K,) what each shared (J_q for algorithm 1, J for 2);
     slots: (K,) int formation slot of each (0..N-1, not the agent's own, no duplicates).
+    For delay compensation (all three or none): predicted (K, 2) where each neighbour said it
+    will be when its command acts [m, world]; v_cmd (K, 2) its commanded velocity [m/s];
+    age_s (K,) how old its message is, on this agent's clock [s].
     """
 
     positions: np.ndarray
     signal: np.ndarray
     slots: np.ndarray
+    predicted: np.ndarray | None = None
+    v_cmd: np.ndarray | None = None
+    age_s: np.ndarray | None = None
 
     @classmethod
     def empty(cls) -> "NeighbourObs":
@@ -56,6 +63,9 @@ class AgentCommand:
     modes: tuple[tuple[int, int, float], ...]
     terms: dict = field(default_factory=dict)
     in_keepout: bool = False
+    predicted: np.ndarray | None = None  # (2,) where the command acts [m, world] (compensation)
+    delay_s: float | None = None  # dead time in use, pose to effect [s] (compensation)
+    lag_s: float | None = None  # velocity lag in use [s] (compensation)
 
 
 _NO_OBSTACLES = np.zeros((0, 2))
@@ -68,9 +78,11 @@ class AgentController:
     params: ControlParams; offsets: (N, 2) offsets F of the whole formation [m, world] (at t = 0;
     rotated by omega t for [24]); slot: this agent's row of ``offsets``. Keeps the agent's own
     sample memory and its obstacle mode table (one entry per obstacle id in view).
+    min_period_s: the shortest time between two ticks [s] (sizes the command history of the
+    delay compensation).
     """
 
-    def __init__(self, params: ControlParams, offsets, slot: int):
+    def __init__(self, params: ControlParams, offsets, slot: int, min_period_s: float = 0.01):
         off = np.asarray(offsets, dtype=float)
         if off.ndim != 2 or off.shape[1] != 2 or off.shape[0] < 1 or not np.all(np.isfinite(off)):
             raise ValueError(f"offsets must be a finite (N, 2) array, got shape {off.shape}")
@@ -81,7 +93,8 @@ class AgentController:
         self.slot = int(slot)
         self.n = off.shape[0]
         self._law = Law(params)
-        self._state = LawState.initial(params, (1,))
+        self._state = LawState.initial(params, (1,), min_period_s)
+        self._pred = np.zeros((2, self.n, 1))  # neighbours' predicted positions, slot order
         self._table: dict[int, tuple[int, float, float]] = {}  # id -> (mode, cos, sin)
         self._F = np.ascontiguousarray(off.T)  # (2, N), static formation
         self._F_nb = self._F[:, :, None]
@@ -123,7 +136,7 @@ class AgentController:
 
     def step(self, t: float, position, signal: float, neighbours: NeighbourObs,
              obstacle_positions=None, obstacle_ids=None, boundary_on: bool | None = None,
-             u_extra=None) -> AgentCommand:
+             u_extra=None, measured_velocity=None) -> AgentCommand:
         """One control tick.
 
         t: seconds since mission start (rotating formation [24]); position: (2,) [m, world];
@@ -131,8 +144,10 @@ class AgentController:
         and obstacle_ids (M,) int: obstacles sensed now (the caller senses within kappa; entries
         beyond kappa are deleted by [12] here too). boundary_on: False exempts this agent from
         boundary avoidance (default: params.safety.boundary_enabled). u_extra: optional (2,) velocity [m/s] added before the clamp (a
-        reference path, 3.2.1.3). Raises ValueError on non-finite or
-        malformed input (never commands a NaN).
+        reference path, 3.2.1.3). measured_velocity: (2,) the velocity measured with this pose
+        [m/s, world] (delay compensation learns the dead time from it; None: none new).
+        ``t`` must not decrease. Raises ValueError on non-finite or malformed input (never
+        commands a NaN).
         """
         pos = np.asarray(position, dtype=float).reshape(-1)
         if pos.shape != (2,) or not (math.isfinite(pos[0]) and math.isfinite(pos[1])):
@@ -204,8 +219,16 @@ class AgentController:
             extra = np.asarray(u_extra, dtype=float).reshape(2, 1)
             if not math.isfinite(float(extra.sum())):
                 raise ValueError(f"u_extra must be 2 finite numbers [m/s], got {u_extra!r}")
+        v_meas = nb_pred = None
+        if self._state.predictor is not None:
+            if measured_velocity is not None:
+                v_meas = np.asarray(measured_velocity, dtype=float).reshape(2, 1)
+                if not math.isfinite(float(v_meas.sum())):
+                    v_meas = None  # a broken velocity estimate teaches the estimator nothing
+            nb_pred = self._predicted_neighbours(neighbours, nb)
         r = self._law.step(self._state, p1, np.array([J]), F_own, nb, mask,
-                           F_nb, ob_rel, ob_mode, ob_frame, boundary_on, extra)
+                           F_nb, ob_rel, ob_mode, ob_frame, boundary_on, extra,
+                           now=float(t), v_meas=v_meas, nb_pred=nb_pred)
         # The final clamp turns a non-finite vector into zero so that nothing ever commands a
         # NaN; in flight that would hide a broken law as a silent hover. Say which term broke
         # (the agent then holds, lands and exits non-zero).
@@ -232,4 +255,25 @@ class AgentController:
             modes=tuple((i, q, math.atan2(s, c)) for i, (q, c, s) in self._table.items()),
             terms={name: t[:, 0] for name, t in r.terms.items()},
             in_keepout=bool(np.count_nonzero(r.in_box)),
+            predicted=None if r.predicted is None else r.predicted[:, 0],
+            delay_s=None if r.delay_s is None else float(r.delay_s[0]),
+            lag_s=None if self._state.predictor is None else float(self._state.predictor.lag_s[0]),
         )
+
+    def _predicted_neighbours(self, neighbours: NeighbourObs, nb: np.ndarray) -> np.ndarray:
+        """(P3) in the padded slot layout: each neighbour's predicted position moved on by its
+        commanded velocity over its message's age; a neighbour that sent no prediction stands
+        where it was seen."""
+        out = self._pred
+        out[:] = nb[:2]
+        if neighbours.predicted is None or not len(neighbours.slots):
+            return out
+        pred = np.asarray(neighbours.predicted, dtype=float).reshape(-1, 2)
+        vc = np.asarray(neighbours.v_cmd, dtype=float).reshape(-1, 2)
+        age = np.asarray(neighbours.age_s, dtype=float).reshape(-1)
+        if not (np.isfinite(pred).all() and np.isfinite(vc).all() and np.isfinite(age).all()):
+            raise ValueError("neighbours: non-finite predicted position, velocity or age")
+        at = self._slots_index
+        out[:, at, 0] = extrapolate_neighbours(pred.T, vc.T, age,
+                                               self.params.compensation.neighbour_horizon_s)
+        return out

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.control.barriers import make_barrier
+from companion.control.delay import Predictor, gradient_taper
 from companion.control.formation import formation_velocity, goto_velocity, switched_gain
 from companion.control.gradient import SampleMemory, ls_moments, normalise_gradient, solve_moments
 from companion.control.obstacles import avoid, segment_end
@@ -34,11 +35,16 @@ class LawState:
     memory: SampleMemory
     g: np.ndarray
     gvalid: np.ndarray
+    predictor: Predictor | None = None  # delay compensation (None: the law as printed)
 
     @classmethod
-    def initial(cls, params: ControlParams, batch: tuple[int, ...]) -> "LawState":
+    def initial(cls, params: ControlParams, batch: tuple[int, ...],
+                min_period_s: float = 0.01) -> "LawState":
+        """min_period_s: the shortest time between two ticks [s] (sizes the command history)."""
+        comp = params.compensation
+        predictor = Predictor.initial(comp, batch, min_period_s) if comp.enabled else None
         return cls(SampleMemory.empty(params.memory, batch), np.zeros((2, *batch)),
-                   np.zeros(batch, bool))
+                   np.zeros(batch, bool), predictor)
 
 
 @dataclass
@@ -57,6 +63,8 @@ class StepResult:
     barrier: np.ndarray  # (M, *b)
     in_box: np.ndarray  # (M, *b)
     terms: dict = field(default_factory=dict)  # name -> (2, *b) velocity term [m/s]
+    predicted: np.ndarray | None = None  # (2, *b) where the command acts [m] (compensation)
+    delay_s: np.ndarray | None = None  # (*b) dead time in use [s] (compensation)
 
 
 class Law:
@@ -70,7 +78,8 @@ class Law:
         self.scale_by_signal = params.algorithm == 1 and params.signal_scaling
 
     def step(self, state: LawState, pos, J, F, nb, nb_mask, nb_F, ob_rel, ob_mode, ob_frame,
-             boundary_on=True, u_extra=None) -> StepResult:
+             boundary_on=True, u_extra=None, *, now: float = 0.0, v_meas=None,
+             nb_pred=None) -> StepResult:
         """One tick for a batch ``b``. Mutates ``state``.
 
         pos (2, *b) own position [m]; J (*b) own measured signal; F (2, *b) own formation offset
@@ -80,13 +89,28 @@ class Law:
         boundary_on: bool or (*b) mask of agents applying boundary avoidance.
         u_extra: optional (2, *b) velocity [m/s] added before the clamp (a reference path to
         follow, as in the boundary tests of 3.2.1.3).
+        With delay compensation (``state.predictor``): now [s] the tick's time; v_meas (2, *b)
+        the velocity measured with this pose [m/s] (None: no new measurement); nb_pred
+        (2, K, *b) the neighbours' predicted positions at the time the command acts [m]
+        (``extrapolate_neighbours``; None: their positions in ``nb``). Formation, avoidance
+        and safety then act at the predicted position; the gradient stays with the samples,
+        which were measured where the agents were.
         """
         p = self.params
         nbatch = J.ndim
-        av = avoid(ob_rel, ob_mode, ob_frame, J, state.g, state.gvalid, kappa=p.kappa, h=p.h,
+        comp = state.predictor
+        at, nb_at, ob_at = pos, nb[:2], ob_rel
+        if comp is not None:
+            comp.observe(now, v_meas)
+            at = comp.predict(now, pos, v_meas)
+            ob_at = ob_rel + (at - pos)[:, None]
+            if nb_pred is not None:
+                nb_at = nb_pred
+        av = avoid(ob_at, ob_mode, ob_frame, J, state.g, state.gvalid, kappa=p.kappa, h=p.h,
                    mu=p.mu, x_end=self.x_end, barrier=self.barrier,
                    scale_by_signal=self.scale_by_signal, repulsion_limit=p.repulsion_limit,
-                   tangential_gain=p.tangential_gain, want_repulsion=p.algorithm == 2)
+                   tangential_gain=p.tangential_gain, want_repulsion=p.algorithm == 2,
+                   sensed_rel=None if comp is None else ob_rel)
         J_q = J + av.barrier_sum
         shared = J_q if p.algorithm == 1 else J
         own = np.empty((3,) + J.shape)  # (x, y, shared value)
@@ -99,13 +123,15 @@ class Law:
             S = S + ls_moments(mem.data - own[:, None], mem.used, nbatch)
         g, gvalid = solve_moments(S, p.degeneracy_tol)
         u_g = p.alpha * normalise_gradient(g, p.normalisation, p.norm_threshold)  # [13], ascent
+        if comp is not None:
+            u_g = u_g * gradient_taper(g, p.alpha, comp.curvature.value, comp.delay_s, comp.lag_s)
         # formation over the actual neighbours, switched off while avoiding (2.3.2)
         beta = switched_gain(p.beta, av.avoiding, p.formation_switching)
-        u_f = formation_velocity(beta, pos - F, nb[:2] - nb_F, nb_mask, nbatch)
+        u_f = formation_velocity(beta, at - F, nb_at - nb_F, nb_mask, nbatch)
         u = u_f + u_g
         terms = {"formation": u_f, "gradient": u_g, "avoidance": av.eta}
         if p.goal is not None:
-            u_goto = goto_velocity(p.goal_gain, pos, p.goal)
+            u_goto = goto_velocity(p.goal_gain, at, p.goal)
             u = u + u_goto
             terms["goto"] = u_goto
         if p.algorithm == 2:
@@ -114,12 +140,17 @@ class Law:
             u = u + u_extra
             terms["reference"] = u_extra
         u = clamp_speed(u, p.max_speed)
-        nb_rel = pos[:, None] - nb[:2] if p.safety.version else None  # version 0 needs none
-        v = clamp_speed(apply_safety(p.safety, pos, u, nb_rel, nb_mask, nbatch, boundary_on),
+        nb_rel = at[:, None] - nb_at if p.safety.version else None  # version 0 needs none
+        v = clamp_speed(apply_safety(p.safety, at, u, nb_rel, nb_mask, nbatch, boundary_on),
                         p.max_speed)
         terms["safety"] = v - u
-        mem.push(own, p.min_sample_spacing)
+        stored = mem.push(own, p.min_sample_spacing)
         state.g, state.gvalid = g, gvalid
+        if comp is not None:
+            comp.history.push(now, v)
+            comp.curvature.update(stored, pos, g, gvalid)
         return StepResult(v=v, shared=shared, J=J, J_q=J_q, g=g, gvalid=gvalid,
                           avoiding=av.avoiding, mode=av.mode, frame=av.frame, barrier=av.barrier,
-                          in_box=av.in_box, terms=terms)
+                          in_box=av.in_box, terms=terms,
+                          predicted=None if comp is None else at,
+                          delay_s=None if comp is None else comp.delay_s)

@@ -186,7 +186,7 @@ def _unit_frames(shape):
 
 def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barrier,
           scale_by_signal: bool, repulsion_limit: float, tangential_gain: float,
-          want_repulsion: bool) -> AvoidanceResult:
+          want_repulsion: bool, sensed_rel=None) -> AvoidanceResult:
     """Update every obstacle entry, compute its barrier value and algorithm 2's repulsion.
 
     rel: r - c per obstacle (2, M, *b) [m, world]; mode (M, *b), frame (2, M, *b): the entries
@@ -198,9 +198,13 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
     by +90 deg (mode 1) or -90 deg (mode 2), so that the mode decides the side (DESIGN trap (a))
     and the agent slides round the box the mode's way; S a smooth saturation at
     ``repulsion_limit`` [m/s] (Figure 48: not bang-bang).
+    sensed_rel: r - c where the agent senses from, when the law acts at another position than
+    the measured one (delay compensation: sensing happens where the agent is, the barrier acts
+    where it will be); None: rel.
     """
     nbatch = J.ndim
-    is_sensed = sensed(rel, kappa) if mode.shape[0] else None  # no obstacle: nothing to sense
+    is_sensed = (sensed(rel if sensed_rel is None else sensed_rel, kappa)
+                 if mode.shape[0] else None)  # no obstacle: nothing to sense
     if is_sensed is None or not np.count_nonzero(is_sensed):  # nothing in view anywhere: every entry is deleted, nothing to do
         z = np.zeros(mode.shape)
         return AvoidanceResult(mode=np.zeros(mode.shape, np.int8), frame=_unit_frames(frame.shape),

@@ -10,6 +10,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Mapping
 
+from companion.control.delay import CompensationParams
+
 ALGORITHMS = (1, 2)
 NORMALISATIONS = ("selective", "always", "never", "saturate")
 FORMATION_SWITCHING = ("hard", "off")
@@ -140,6 +142,7 @@ class ControlParams:
     goal: tuple[float, float] | None = None
     goal_gain: float = 0.5
     safety: SafetyParams = field(default_factory=SafetyParams)
+    compensation: CompensationParams = field(default_factory=lambda: CompensationParams(enabled=False))
 
     def __post_init__(self) -> None:
         from companion.control.barriers import BARRIER_FUNCTIONS
@@ -178,6 +181,8 @@ class ControlParams:
                 raise ValueError(f"goal must be 2 finite numbers [m], got {self.goal!r}")
         if not isinstance(self.safety, SafetyParams):
             raise ValueError("safety must be a SafetyParams")
+        if not isinstance(self.compensation, CompensationParams):
+            raise ValueError("compensation must be a CompensationParams")
 
     @property
     def repulsion_limit(self) -> float:

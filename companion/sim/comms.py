@@ -2,8 +2,8 @@
 
 all_to_all (default, the thesis' tests), range (only agents within ``range_m`` at send time),
 and a per-message drop rate. A receiver keeps each sender's latest message and trusts it for
-``ttl_s`` (as the mesh does with its TTL). Arrays: messages (3, N, T) = (x, y, shared value)
-per sender and trial; views (3, K=N senders, N receivers, T) and mask (K, N, T or 1).
+``ttl_s`` (as the mesh does with its TTL). Arrays: messages (R, N, T) = (x, y, shared value, ...)
+per sender and trial; views (R, K=N senders, N receivers, T) and mask (K, N, T or 1).
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ import numpy as np
 
 class Comms:
     def __init__(self, n: int, trials: int, *, graph: str = "all_to_all", range_m: float | None = None,
-                 drop_rate: float = 0.0, ttl_s: float = 0.5, rng: np.random.Generator | None = None):
+                 drop_rate: float = 0.0, ttl_s: float = 0.5, rng: np.random.Generator | None = None,
+                 rows: int = 3):
         if graph not in ("all_to_all", "range"):
             raise ValueError(f"comms graph {graph!r} unknown (all_to_all | range)")
         if graph == "range" and not (range_m and range_m > 0):
@@ -26,7 +27,7 @@ class Comms:
         self.ideal = graph == "all_to_all" and drop_rate == 0.0
         self._not_self = (1.0 - np.eye(n))[:, :, None]  # (K, N, 1)
         if not self.ideal:
-            self._last = np.zeros((3, n, n, trials))
+            self._last = np.zeros((rows, n, n, trials))
             self._time = np.full((n, n, trials), -np.inf)
 
     def deliver(self, t: float, messages: np.ndarray):
@@ -43,3 +44,10 @@ class Comms:
         self._time[heard] = t
         mask = (t - self._time <= self.ttl_s + 1e-9).astype(float)
         return self._last, mask
+
+    def age(self, t: float):
+        """How long ago each receiver heard each sender's latest message [s]: (K, N, T), or 0
+        when every message arrives (a dropped message leaves the previous one in use)."""
+        if self.ideal:
+            return 0.0
+        return np.where(np.isfinite(self._time), t - self._time, 0.0)

@@ -22,6 +22,7 @@ import numpy as np
 from companion.control import (AgentController, ControlParams, NeighbourObs,
                                algebraic_connectivity, all_to_all, convergence_radius,
                                range_graph)
+from companion.control.delay import extrapolate_neighbours
 from companion.control.formation import rotated_offsets
 from companion.control.law import Law, LawState
 from companion.control.obstacles import sensed
@@ -71,6 +72,9 @@ class SimSetup:
     steps: int = 3000
     lag_s: float = 0.0
     delay_s: float = 0.0
+    sensing_delay_s: float = 0.0
+    jitter_s: float = 0.0
+    neighbour_delay_steps: int = 1
     graph: str = "all_to_all"
     range_m: float | None = None
     drop_rate: float = 0.0
@@ -160,6 +164,8 @@ def setup_from_scenario(scenario, *, trials: int | None = None, seed: int | None
         signal=Signal.from_spec(scenario.signal), dt=dt,
         steps=int(round(float(scenario.sim.duration) / dt)),
         lag_s=scenario.dynamics.lag_s, delay_s=scenario.dynamics.delay_s,
+        sensing_delay_s=scenario.dynamics.sensing_delay_s, jitter_s=scenario.dynamics.jitter_s,
+        neighbour_delay_steps=scenario.comms.delay_steps,
         graph=scenario.comms.graph, range_m=scenario.comms.range_m, drop_rate=scenario.comms.drop_rate,
         boundary_on=on, reference=ref, seed=sd, agent_radius=scenario.agents.agent_radius,
     )
@@ -199,13 +205,17 @@ def run(setup: SimSetup, *, scenario=None, progress=None, engine: str = "batched
     dt, steps = setup.dt, setup.steps
     rng = np.random.default_rng([setup.seed, 7])
     law = Law(p)
-    state = LawState.initial(p, b) if engine == "batched" else None
+    state = LawState.initial(p, b, dt) if engine == "batched" else None
     ctrls = None
     if engine == "per_agent":
-        ctrls = [[AgentController(p, setup.offsets, i) for i in range(N)] for _ in range(T)]
+        ctrls = [[AgentController(p, setup.offsets, i, dt) for i in range(N)] for _ in range(T)]
+    compensated = p.compensation.enabled
+    rows = 7 if compensated else 3
     comms = Comms(N, T, graph=setup.graph, range_m=setup.range_m, drop_rate=setup.drop_rate,
-                  ttl_s=setup.ttl_s, rng=rng)
-    dyn = Dynamics(dt, (2, N, T), setup.lag_s, setup.delay_s)
+                  ttl_s=setup.ttl_s, rng=rng, rows=rows)
+    dyn = Dynamics(dt, (2, N, T), setup.lag_s, setup.delay_s, sensing_delay_s=setup.sensing_delay_s,
+                   jitter_s=setup.jitter_s, rng=np.random.default_rng([setup.seed, 11]))
+    in_transit_s = setup.neighbour_delay_steps * dt  # how old a message is when delivered [s]
     pos = np.ascontiguousarray(np.transpose(setup.starts, (2, 1, 0)))  # (2, N, T)
     target = np.ascontiguousarray(setup.targets.T)[:, None, :]  # (2, 1, T)
     obs = np.ascontiguousarray(np.transpose(setup.obstacles, (2, 1, 0)))[:, :, None, :]  # (2, M, 1, T)
@@ -225,10 +235,15 @@ def run(setup: SimSetup, *, scenario=None, progress=None, engine: str = "batched
             J = J + noise * rng.standard_normal(J.shape)
         return J
 
-    # first messages: where everyone starts, with its raw signal
-    msg = np.empty((3, N, T))
+    # Messages (x, y, shared value, predicted x, y, commanded vx, vy) per sender. The first ones:
+    # where everyone starts, with its raw signal, at rest.
+    msg = np.zeros((rows, N, T))
     msg[:2] = pos
     msg[2] = measure(pos)
+    if compensated:
+        msg[3:5] = pos
+    sent = [msg] * setup.neighbour_delay_steps  # messages on their way, oldest first
+    last_barrier = np.zeros((N, T))
     every = setup.record_every or max(1, math.ceil(T * (steps + 1) * N / RECORD_BUDGET))
     rec_idx = list(range(0, steps + 1, every))
     if rec_idx[-1] != steps:
@@ -258,30 +273,55 @@ def run(setup: SimSetup, *, scenario=None, progress=None, engine: str = "batched
             r_i += 1
         if k == steps:
             break
-        J = measure(pos)
+        seen, v_seen = dyn.observe(pos)  # the pose the law gets, sensing_delay_s old
+        J = measure(seen)
+        if setup.neighbour_delay_steps == 0:
+            # the thesis' idealised neighbours: this very step's positions and signals (the
+            # barrier part of algorithm 1's J_q is the previous step's)
+            msg = np.zeros((rows, N, T))
+            msg[:2] = seen
+            msg[2] = J + last_barrier if p.algorithm == 1 else J
+            if compensated:
+                msg[3:5] = seen
+        else:
+            msg = sent.pop(0)
         views, mask = comms.deliver(t, msg)
+        nb_pred = nb_age = None
+        if compensated:
+            nb_age = comms.age(t) + in_transit_s
+            nb_pred = extrapolate_neighbours(views[3:5], views[5:7], nb_age,
+                                             p.compensation.neighbour_horizon_s)
         F = rotated_offsets(setup.offsets, p.omega, t).T  # (2, N)
         u_ref = None if setup.reference is None else setup.reference.velocity(t, pos)
-        if M == 0:
+        if M:
+            rel = seen[:, None] - obs  # what the agents sense: from the pose they see
+        else:
             rel = np.zeros((2, 0, N, T))
         if engine == "batched":
-            out = law.step(state, pos, J, F[:, :, None], views, mask, F[:, :, None, None], rel, mode,
-                           frame, on, u_ref)
+            out = law.step(state, seen, J, F[:, :, None], views[:3], mask, F[:, :, None, None], rel,
+                           mode, frame, on, u_ref, now=t, v_meas=v_seen, nb_pred=nb_pred)
             v, shared, in_box = out.v, out.shared, out.in_box.any(axis=0) if M else np.zeros(b, bool)
             mode, frame = out.mode, out.frame
             if observer is not None:
                 observer(k, t, pos, out)
         else:
-            v, shared, in_box = _step_per_agent(ctrls, t, pos, J, views, mask, rel, mode, frame,
-                                                setup, u_ref, p)
+            v, shared, in_box, predicted = _step_per_agent(ctrls, t, seen, J, views, mask, rel, mode,
+                                                           frame, setup, u_ref, p, v_seen, nb_age)
         keepout |= in_box.any(axis=0)
         if M:
-            seen = mode > 0
-            box_seen |= seen
-            np.copyto(box_frames, frame, where=seen[None])
-        msg = np.empty((3, N, T))
-        msg[:2] = pos
-        msg[2] = shared
+            detected = mode > 0
+            box_seen |= detected
+            np.copyto(box_frames, frame, where=detected[None])
+        if setup.neighbour_delay_steps:
+            msg = np.empty((rows, N, T))
+            msg[:2] = seen
+            msg[2] = shared
+            if compensated:
+                msg[3:5] = out.predicted if engine == "batched" else predicted
+                msg[5:7] = v
+            sent.append(msg)
+        if p.algorithm == 1 and engine == "batched":
+            last_barrier = out.J_q - out.J
         pos = dyn.step(pos, v)
         if progress is not None and (k % report_every == 0):
             progress(k, steps)
@@ -312,12 +352,15 @@ def run(setup: SimSetup, *, scenario=None, progress=None, engine: str = "batched
     return result
 
 
-def _step_per_agent(ctrls, t, pos, J, views, mask, rel, mode, frame, setup, u_ref, p):
+def _step_per_agent(ctrls, t, pos, J, views, mask, rel, mode, frame, setup, u_ref, p, v_meas,
+                    nb_age):
     """One step of every agent of every trial through its own AgentController (flight's path).
-    Fills mode / frame in place (for the plots) and returns (v, shared, in_box)."""
+    Fills mode / frame in place (for the plots) and returns (v, shared, in_box, predicted)."""
     _, N, T = pos.shape
     M = rel.shape[1]
-    views = np.broadcast_to(views, (3, N, N, T))
+    views = np.broadcast_to(views, (views.shape[0], N, N, T))
+    compensated = views.shape[0] > 3
+    predicted = np.zeros((2, N, T))
     mask = np.broadcast_to(mask, (N, N, T))
     v = np.zeros((2, N, T))
     shared = np.zeros((N, T))
@@ -327,12 +370,20 @@ def _step_per_agent(ctrls, t, pos, J, views, mask, rel, mode, frame, setup, u_re
         obs_b = setup.obstacles[b]
         for i in range(N):
             slots = np.flatnonzero(mask[:, i, b] > 0)
-            nbo = NeighbourObs(views[:2, slots, i, b].T, views[2, slots, i, b], slots)
+            if compensated:
+                nbo = NeighbourObs(views[:2, slots, i, b].T, views[2, slots, i, b], slots,
+                                   predicted=views[3:5, slots, i, b].T, v_cmd=views[5:7, slots, i, b].T,
+                                   age_s=np.broadcast_to(nb_age, (N, N, T))[slots, i, b])
+            else:
+                nbo = NeighbourObs(views[:2, slots, i, b].T, views[2, slots, i, b], slots)
             ids = np.flatnonzero(seen[:, i, b])
             on = True if setup.boundary_on is None else bool(setup.boundary_on[i])
             cmd = ctrls[b][i].step(t, pos[:, i, b], J[i, b], nbo, obs_b[ids], ids, on,
-                                   None if u_ref is None else u_ref[:, i, b])
+                                   None if u_ref is None else u_ref[:, i, b],
+                                   measured_velocity=v_meas[:, i, b])
             v[:, i, b] = cmd.velocity
+            if cmd.predicted is not None:
+                predicted[:, i, b] = cmd.predicted
             shared[i, b] = cmd.shared_signal
             in_box[i, b] = cmd.in_keepout
             if M:
@@ -341,4 +392,4 @@ def _step_per_agent(ctrls, t, pos, J, views, mask, rel, mode, frame, setup, u_re
                     mode[oid, i, b] = q
                     frame[0, oid, i, b] = c
                     frame[1, oid, i, b] = s
-    return v, shared, in_box
+    return v, shared, in_box, predicted
