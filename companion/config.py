@@ -115,6 +115,7 @@ class DroneConfig:
     mesh: MeshSettings
     altitude_m: float
     rate_hz: float
+    latency_s: float | None           # expected pose-to-actuation latency [s] (checked before flight)
     failsafe: FailsafeSettings
     start: StartSettings
     records_dir: Path | None          # None: no flight record
@@ -346,6 +347,9 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
 
     flight = root.section("flight", required=True)
     altitude = flight.number("altitude_m", required=True, lo=0.2, hi=100.0)
+    latency = flight.raw("latency_s", None)
+    if latency is not None:
+        latency = flight.number("latency_s", None, lo=0.0, hi=10.0)
     mission_timeout = flight.number("mission_timeout_s", None, positive=True)
     flight.finish()
 
@@ -392,7 +396,7 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
         members=tuple(members_raw), scenario_path=scenario_path, autopilot_url=url,
         system_id=system_id, pose_source=source, mocap=mocap,
         obstacles_from_mocap=obstacles_from_mocap, mesh=mesh, altitude_m=altitude,
-        rate_hz=rate_hz, failsafe=fs, start=start, records_dir=records_dir,
+        rate_hz=rate_hz, latency_s=latency, failsafe=fs, start=start, records_dir=records_dir,
         mission_timeout_s=mission_timeout,
     )
     return cfg
@@ -401,6 +405,10 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
 def check_against_scenario(cfg: DroneConfig, scenario: Any) -> None:
     """Cross-checks between a drone config and the scenario it flies (raise ConfigError)."""
     count = int(scenario.agents.count)
+    if cfg.latency_s is not None:
+        problem = scenario.delay_margins(period_s=cfg.period_s).problem(cfg.latency_s)
+        if problem is not None:
+            raise ConfigError(cfg.path, "flight.latency_s", f"{problem} (scenario {scenario.path})")
     if cfg.slot >= count:
         raise ConfigError(cfg.path, "agent.slot",
                           f"slot {cfg.slot} does not exist: scenario {scenario.path} has {count} agents (slots 0..{count - 1})")

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
+import numpy as np
 import yaml
 
 from companion.errors import ConfigError
@@ -417,6 +418,43 @@ class Scenario:
         """
         a = self.algorithm if algorithm is None else algorithm
         return _build_control_params(self, a, agent)
+
+    def delay_margins(self, period_s: float | None = None, lag_s: float | None = None):
+        """The delay margins of this scenario's gains on its graph
+        (:func:`companion.control.margins.delay_margins`): the formation loop on the graph at
+        the start, the gradient loop with the normalisation in use at the target. period_s: the
+        control period [s] (default sim.dt); lag_s: the airframe's velocity lag [s] (default
+        dynamics.lag_s)."""
+        from companion.control.graph import all_to_all, range_graph
+        from companion.control.margins import delay_margins
+
+        n = self.agents.count
+        adj = (all_to_all(n) if self.comms.graph == "all_to_all"
+               else range_graph(np.asarray(self.start_positions(), dtype=float), self.comms.range_m))
+        return delay_margins(self.control_params(), adj, self.signal_curvature(),
+                             self.sim.dt if period_s is None else period_s,
+                             self.dynamics.lag_s if lag_s is None else lag_s)
+
+    def signal_curvature(self) -> float:
+        """lambda_max of -Hessian(J) at the target: how steep the gradient grows away from it
+        (2 lambda_max(P) for [4]; by central differences for the other fields)."""
+        sig = self.signal
+        if sig.kind == "quadratic":
+            P = np.asarray(sig.P, dtype=float)
+            return float(2.0 * np.max(np.linalg.eigvalsh(0.5 * (P + P.T))))
+        from companion.sim.world import Signal
+
+        f = Signal.from_spec(sig)
+        h = 1e-3 * sig.width_m
+        c = np.asarray(sig.target, dtype=float)
+        e = np.eye(2) * h
+        J = lambda p: float(f.value(np.asarray(p).reshape(1, 2))[0])  # noqa: E731
+        H = np.empty((2, 2))
+        for i in range(2):
+            for j in range(2):
+                H[i, j] = (J(c + e[i] + e[j]) - J(c + e[i] - e[j]) - J(c - e[i] + e[j])
+                           + J(c - e[i] - e[j])) / (4.0 * h * h)
+        return float(np.max(np.linalg.eigvalsh(-0.5 * (H + H.T))))
 
     def agent_control_params(self, algorithm: int | None = None) -> tuple:
         """One ControlParams per agent (index order)."""
@@ -1048,6 +1086,8 @@ if __name__ == "__main__":  # python -m companion.scenario [--defaults | FILE...
         try:
             s = load_scenario(a)
             print(f"{a}: ok ({s.name}, {s.agents.count} agents, {len(s.obstacles)} obstacles)")
+            for line in s.delay_margins().lines():
+                print(f"  {line}")
         except ConfigError as e:
             print(e, file=sys.stderr)
             status = 2

@@ -46,6 +46,11 @@ def run(args: argparse.Namespace) -> int:
     if args.check:
         print(f"{cfg.path}: ok: agent {cfg.agent_id} ({cfg.name}) slot {cfg.slot} of {scenario.name}, "
               f"autopilot {cfg.autopilot_url}, pose {cfg.pose_source}")
+        margins = scenario.delay_margins(period_s=cfg.period_s)
+        for line in margins.lines():
+            print(f"  {line}")
+        if cfg.latency_s is not None:
+            print(f"  configured latency flight.latency_s {cfg.latency_s:g} s: within the margin")
         return 0
     _setup_logging(args.log_level)
     from companion.app.main import run_agent

@@ -95,6 +95,7 @@ class AgentController:
         self._law = Law(params)
         self._state = LawState.initial(params, (1,), min_period_s)
         self._pred = np.zeros((2, self.n, 1))  # neighbours' predicted positions, slot order
+        self._pred_v = np.zeros((2, self.n, 1))  # and their commanded velocities
         self._table: dict[int, tuple[int, float, float]] = {}  # id -> (mode, cos, sin)
         self._F = np.ascontiguousarray(off.T)  # (2, N), static formation
         self._F_nb = self._F[:, :, None]
@@ -219,16 +220,16 @@ class AgentController:
             extra = np.asarray(u_extra, dtype=float).reshape(2, 1)
             if not math.isfinite(float(extra.sum())):
                 raise ValueError(f"u_extra must be 2 finite numbers [m/s], got {u_extra!r}")
-        v_meas = nb_pred = None
+        v_meas = nb_pred = nb_v = None
         if self._state.predictor is not None:
             if measured_velocity is not None:
                 v_meas = np.asarray(measured_velocity, dtype=float).reshape(2, 1)
                 if not math.isfinite(float(v_meas.sum())):
                     v_meas = None  # a broken velocity estimate teaches the estimator nothing
-            nb_pred = self._predicted_neighbours(neighbours, nb)
+            nb_pred, nb_v = self._predicted_neighbours(neighbours, nb)
         r = self._law.step(self._state, p1, np.array([J]), F_own, nb, mask,
                            F_nb, ob_rel, ob_mode, ob_frame, boundary_on, extra,
-                           now=float(t), v_meas=v_meas, nb_pred=nb_pred)
+                           now=float(t), v_meas=v_meas, nb_pred=nb_pred, nb_v=nb_v)
         # The final clamp turns a non-finite vector into zero so that nothing ever commands a
         # NaN; in flight that would hide a broken law as a silent hover. Say which term broke
         # (the agent then holds, lands and exits non-zero).
@@ -260,14 +261,15 @@ class AgentController:
             lag_s=None if self._state.predictor is None else float(self._state.predictor.lag_s[0]),
         )
 
-    def _predicted_neighbours(self, neighbours: NeighbourObs, nb: np.ndarray) -> np.ndarray:
+    def _predicted_neighbours(self, neighbours: NeighbourObs, nb: np.ndarray):
         """(P3) in the padded slot layout: each neighbour's predicted position moved on by its
-        commanded velocity over its message's age; a neighbour that sent no prediction stands
-        where it was seen."""
-        out = self._pred
+        commanded velocity over its message's age, and that velocity; a neighbour that sent no
+        prediction stands where it was seen, at rest."""
+        out, vel = self._pred, self._pred_v
         out[:] = nb[:2]
+        vel[:] = 0.0
         if neighbours.predicted is None or not len(neighbours.slots):
-            return out
+            return out, vel
         pred = np.asarray(neighbours.predicted, dtype=float).reshape(-1, 2)
         vc = np.asarray(neighbours.v_cmd, dtype=float).reshape(-1, 2)
         age = np.asarray(neighbours.age_s, dtype=float).reshape(-1)
@@ -276,4 +278,5 @@ class AgentController:
         at = self._slots_index
         out[:, at, 0] = extrapolate_neighbours(pred.T, vc.T, age,
                                                self.params.compensation.neighbour_horizon_s)
-        return out
+        vel[:, at, 0] = vc.T
+        return out, vel

@@ -292,6 +292,24 @@ class Predictor:
             return np.full(self.history.batch, float(self.params.prior_lag_s))
         return self.estimator.lag
 
+    def tick_period(self, now: float) -> float:
+        """Time since the previous command [s] (0 before the first)."""
+        h = self.history
+        if h.count == 0:
+            return 0.0
+        return max(now - float(h.times[(h.head - 1) % h.size]), 0.0)
+
+    def formation_scale(self, now: float, beta: float, nb_mask: np.ndarray, nbatch: int):
+        """Factor (*b) in (0, 1] on the formation gain so that its loop keeps
+        beta (deg + 1) dt <= 1 at the tick period dt: on a complete graph of N agents
+        lambda_max(L) = N = deg + 1, and a sampled integrator loop of gain k with period dt
+        rings once k dt passes 1 (and diverges at 2), so a large swarm must not simply sum
+        more neighbours into the same step."""
+        dt = self.tick_period(now)
+        deg = nb_mask.sum(axis=nb_mask.ndim - nbatch - 1)  # 0/1 counts: exact in any order
+        k_dt = beta * (deg + 1.0) * dt
+        return 1.0 / np.maximum(k_dt, 1.0)
+
     def observe(self, now: float, v_meas) -> None:
         """Feed the estimator with the velocity measured with this pose (2, *b) [m/s] (None:
         no new measurement)."""

@@ -13,6 +13,7 @@ batch = (1,). Same function, same numbers. Layout: ``companion.control.layout``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,7 +24,7 @@ from companion.control.formation import formation_velocity, goto_velocity, switc
 from companion.control.gradient import SampleMemory, ls_moments, normalise_gradient, solve_moments
 from companion.control.obstacles import avoid, segment_end
 from companion.control.params import ControlParams
-from companion.control.safety import apply_safety, clamp_speed
+from companion.control.safety import apply_safety, braking_factor, clamp_speed
 
 
 @dataclass
@@ -79,7 +80,7 @@ class Law:
 
     def step(self, state: LawState, pos, J, F, nb, nb_mask, nb_F, ob_rel, ob_mode, ob_frame,
              boundary_on=True, u_extra=None, *, now: float = 0.0, v_meas=None,
-             nb_pred=None) -> StepResult:
+             nb_pred=None, nb_v=None) -> StepResult:
         """One tick for a batch ``b``. Mutates ``state``.
 
         pos (2, *b) own position [m]; J (*b) own measured signal; F (2, *b) own formation offset
@@ -92,7 +93,8 @@ class Law:
         With delay compensation (``state.predictor``): now [s] the tick's time; v_meas (2, *b)
         the velocity measured with this pose [m/s] (None: no new measurement); nb_pred
         (2, K, *b) the neighbours' predicted positions at the time the command acts [m]
-        (``extrapolate_neighbours``; None: their positions in ``nb``). Formation, avoidance
+        (``extrapolate_neighbours``; None: their positions in ``nb``); nb_v (2, K, *b) their
+        commanded velocities [m/s] (None: at rest). Formation, avoidance
         and safety then act at the predicted position; the gradient stays with the samples,
         which were measured where the agents were.
         """
@@ -127,6 +129,8 @@ class Law:
             u_g = u_g * gradient_taper(g, p.alpha, comp.curvature.value, comp.delay_s, comp.lag_s)
         # formation over the actual neighbours, switched off while avoiding (2.3.2)
         beta = switched_gain(p.beta, av.avoiding, p.formation_switching)
+        if comp is not None:
+            beta = beta * comp.formation_scale(now, p.beta, nb_mask, nbatch)
         u_f = formation_velocity(beta, at - F, nb_at - nb_F, nb_mask, nbatch)
         u = u_f + u_g
         terms = {"formation": u_f, "gradient": u_g, "avoidance": av.eta}
@@ -144,6 +148,13 @@ class Law:
         v = clamp_speed(apply_safety(p.safety, at, u, nb_rel, nb_mask, nbatch, boundary_on),
                         p.max_speed)
         terms["safety"] = v - u
+        if comp is not None:
+            v_safe = v
+            # an obstacle's repulsion is never slowed: it is what keeps the agent off the box
+            keep = av.eta if p.algorithm == 2 else 0.0
+            f = self._brake(v, at, nb_at, nb_v, nb_mask, comp.delay_s, nbatch, boundary_on)
+            v = clamp_speed(keep + f * (v - keep), p.max_speed)
+            terms["braking"] = v - v_safe
         stored = mem.push(own, p.min_sample_spacing)
         state.g, state.gvalid = g, gvalid
         if comp is not None:
@@ -154,3 +165,29 @@ class Law:
                           in_box=av.in_box, terms=terms,
                           predicted=None if comp is None else at,
                           delay_s=None if comp is None else comp.delay_s)
+
+    def _brake(self, v, at, nb_at, nb_v, nb_mask, delay_s, nbatch: int, boundary_on):
+        """Delay compensation's margins, as a factor (*b) on the velocity: the closing speed
+        toward every neighbour and every wall may not exceed what the agent can stop from
+        within the dead time plus braking (``braking_factor``), measured from the predicted
+        position. A neighbour's keep-out is
+        half the gap down to the non-collision safety radius (both may close in); a wall's is
+        the bound itself. Obstacles need no such limit: their barrier already acts at the
+        predicted position, sqrt(rho) before the box, and sliding along a face must stay free."""
+        p = self.params
+        decel = p.compensation.braking_decel
+        f = np.ones(v.shape[1:])
+        if p.safety.version and nb_at.shape[1]:
+            to_nb = nb_at - at[:, None]
+            gap = 0.5 * (np.hypot(to_nb[0], to_nb[1]) - p.safety.safety_radius)
+            f = braking_factor(v, to_nb, gap, nb_mask, delay_s, decel, nbatch, nb_v)
+        b = p.safety.boundary
+        if p.safety.version and b is not None and boundary_on is not False:
+            walls = np.zeros((2, 4) + at.shape[1:])
+            gaps = np.empty((4,) + at.shape[1:])
+            for i, (axis, side) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+                walls[axis, i] = 1.0 if side else -1.0
+                gaps[i] = (b[axis][1] - at[axis]) if side else (at[axis] - b[axis][0])
+            on = np.ones((4,) + at.shape[1:]) * (1.0 if boundary_on is True else np.asarray(boundary_on))
+            f = np.minimum(f, braking_factor(v, walls, gaps, on, delay_s, decel, nbatch))
+        return f

@@ -144,3 +144,42 @@ def apply_safety(params, pos, v, nb_rel, nb_mask, nbatch: int, boundary_on=True)
             bt = bt * on
         add = add + bt
     return v + add
+
+
+# ---------------------------------------------------------------------------------------------
+# Braking within the margins (delay compensation)
+
+
+def braking_factor(v, to_hazard, gap, mask, delay_s, decel: float, nbatch: int,
+                   hazard_v=None):
+    """The factor (*b) in [0, 1] that slows the velocity v (2, *b) [m/s] so that the agent
+    can still stop before each hazard:
+    the closing speed toward hazard k may not exceed the speed whose stopping distance, the
+    dead time at full speed and then braking at ``decel`` [m/s^2]
+    (``companion.control.delay.stopping_distance``), fits in its gap.
+
+    to_hazard (2, K, *b): vectors from the agent toward each hazard [m]; gap (K, *b): the free
+    distance left before the hazard's keep-out [m]; mask (K, *b): 1 for a hazard that counts;
+    delay_s (*b) [s]; hazard_v (2, K, *b): the hazards' own velocities [m/s] (None: static), so
+    that agents flying together do not brake for each other. Only a hazard this agent moves
+    toward counts, and the whole velocity is scaled by the tightest ratio allowed / closing,
+    as version 1 of the safety suite scales (3.2.1): it slows, never turns the agent round,
+    and stays continuous in every input (no bang-bang reversal).
+    """
+    if to_hazard.shape[1] == 0:
+        return np.ones(v.shape[1:])
+    from companion.control.delay import speed_for_distance
+
+    dist = np.hypot(to_hazard[0], to_hazard[1])
+    n = to_hazard / np.where(dist > 0.0, dist, 1.0)
+    own = n[0] * v[0][None] + n[1] * v[1][None]  # own speed toward each hazard (K, *b)
+    if hazard_v is None:
+        closing = own
+    else:
+        rel_v = v[:, None] - hazard_v
+        closing = n[0] * rel_v[0] + n[1] * rel_v[1]
+    allowed = speed_for_distance(gap, delay_s, decel)
+    counts = (mask > 0) & (dist > 0.0) & (own > 0.0) & (closing > allowed)
+    ratio = np.where(counts, allowed / np.where(counts, closing, 1.0), 1.0)
+    axis = ratio.ndim - nbatch - 1
+    return np.minimum.accumulate(ratio, axis=axis).take(-1, axis=axis)

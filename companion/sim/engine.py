@@ -299,7 +299,8 @@ def run(setup: SimSetup, *, scenario=None, progress=None, engine: str = "batched
             rel = np.zeros((2, 0, N, T))
         if engine == "batched":
             out = law.step(state, seen, J, F[:, :, None], views[:3], mask, F[:, :, None, None], rel,
-                           mode, frame, on, u_ref, now=t, v_meas=v_seen, nb_pred=nb_pred)
+                           mode, frame, on, u_ref, now=t, v_meas=v_seen, nb_pred=nb_pred,
+                           nb_v=None if nb_pred is None else views[5:7])
             v, shared, in_box = out.v, out.shared, out.in_box.any(axis=0) if M else np.zeros(b, bool)
             mode, frame = out.mode, out.frame
             if observer is not None:

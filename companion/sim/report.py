@@ -146,14 +146,15 @@ def markdown(rows: Sequence[Row], *, command: str) -> str:
     return "\n".join(out)
 
 
-def replace_block(text: str, block: str, file: str = "README.md") -> str:
+def replace_block(text: str, block: str, file: str = "README.md", start: str = START,
+                  end: str = END) -> str:
     """``text`` with everything between the markers replaced by ``block``."""
     try:
-        a = text.index(START)
-        b = text.index(END, a)
+        a = text.index(start)
+        b = text.index(end, a)
     except ValueError:
-        raise ConfigError(file, "<root>", f"markers {START} ... {END} not found") from None
-    return text[: a + len(START)] + "\n" + block.rstrip("\n") + "\n" + text[b:]
+        raise ConfigError(file, "<root>", f"markers {start} ... {end} not found") from None
+    return text[: a + len(start)] + "\n" + block.rstrip("\n") + "\n" + text[b:]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -25,3 +25,5 @@ safety:
   boundary: {radius_of_effect: 0.3, gain: 0.5, safety_radius: 0.0, agents: [0, 1]}
   noncollision: {danger_zone: 0.5, safety_radius: 0.0, gain: 0.6}
 sim: {dt: 0.02, duration: 60.0, trials: 20, perturbation: 0.1, seed: 1}
+# the thesis law as printed (chapter-2 figures): no delay compensation
+compensation: {enabled: false}

@@ -28,3 +28,5 @@ reference: {kind: ellipse, center: [0.0, 0.0], semi_axes: [1.8, 0.9], period_s: 
 dynamics: {lag_s: 0.0, delay_s: 0.7}
 success: {tolerance_m: 10.0, rest_speed: 10.0}
 sim: {dt: 0.02, duration: 40.0, trials: 1, perturbation: 0.0, seed: 1}
+# the thesis law as printed (chapter-2 figures): no delay compensation
+compensation: {enabled: false}

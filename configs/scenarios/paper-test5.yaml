@@ -22,3 +22,5 @@ avoidance: {kappa: 1.5, h: 0.4, rho: 0.4, mu: 0.8, barrier: strongly_scaled_inve
 max_speed: 1.5
 boundary: null
 sim: {dt: 0.02, duration: 60.0, trials: 20, perturbation: 0.1, seed: 1}
+# the thesis law as printed (chapter-2 figures): no delay compensation
+compensation: {enabled: false}

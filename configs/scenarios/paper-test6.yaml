@@ -20,3 +20,5 @@ max_speed: 1.5
 boundary: null
 # The obstacle is the source: perturb only the agents, so that the two stay one object.
 sim: {dt: 0.02, duration: 60.0, trials: 20, perturbation: 0.1, perturb: [agents], seed: 1}
+# the thesis law as printed (chapter-2 figures): no delay compensation
+compensation: {enabled: false}

@@ -22,3 +22,5 @@ normalisation: selective
 max_speed: 1.5
 boundary: null
 sim: {dt: 0.02, duration: 40.0, trials: 10, perturbation: 0.1, seed: 1}
+# the thesis law as printed (chapter-2 figures): no delay compensation
+compensation: {enabled: false}
