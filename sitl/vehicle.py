@@ -153,7 +153,7 @@ class Vehicle:
     def local_ned(self, now: float) -> tuple[np.ndarray, np.ndarray]:
         """(position, velocity) in the shared world-aligned NED frame [m, m/s]."""
         p = frames.world_to_ned(self.estimated_position(now))
-        v = frames.world_velocity_to_ned(self.dyn.velocity)
+        v = frames.world_velocity_to_ned(self.dyn.measured_velocity())
         return p, v
 
     # ------------------------------------------------------------------ state helpers
@@ -257,7 +257,15 @@ class Vehicle:
         if handler is None:
             self._ack(msg, command, UNSUPPORTED)
             return
-        result = handler(self, p, msg, now, is_int)
+        acks = self.stats["acks"]
+        try:
+            result = handler(self, p, msg, now, is_int)
+        except Exception:
+            # Every command is answered, as PX4 answers it: a sender waiting for an ACK that
+            # never comes retries and then reports a lost link, which is not what happened.
+            if self.stats["acks"] == acks:
+                self._ack(msg, command, FAILED)
+            raise
         if result is not None:  # None: the handler acknowledged by itself
             self._ack(msg, command, result)
 

@@ -10,7 +10,9 @@ everything; :meth:`World.run` runs until cancelled.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -28,6 +30,8 @@ from .vehicle import Vehicle
 __all__ = ["World", "WorldOptions", "NatNetOptions"]
 
 PEER_TTL_S = 10.0
+MAX_CATCH_UP_S = 1.0       # physics backlog replayed after a late wake-up [s]; longer: skipped
+SOCKET_BUFFER_BYTES = 1 << 20  # per vehicle socket: a late wake-up finds every command still queued
 
 
 @dataclass(frozen=True)
@@ -81,6 +85,12 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
 
     def connection_made(self, transport) -> None:
         self.transport = transport
+        sock = transport.get_extra_info("socket")
+        for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+            # The kernel caps this at net.core.[rw]mem_max for an unprivileged process; any
+            # larger buffer than the default helps a stub that wakes late keep every command.
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER_BYTES)
 
     def _blocked(self) -> bool:
         f = self.faults
@@ -161,7 +171,8 @@ class World:
         self._timers: dict[tuple[int, str], asyncio.TimerHandle] = {}
         self.loop: asyncio.AbstractEventLoop | None = None
         self.ticks = 0
-        self.overruns = 0
+        self.late_steps = 0    # physics steps run to catch up after a late wake-up
+        self.overruns = 0      # backlogs too long to replay (the process was stopped)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -196,24 +207,39 @@ class World:
             self._control.close()
 
     async def run(self) -> None:
-        """Fixed-step physics in real time until cancelled (catches up, then skips, if late)."""
+        """Fixed-step physics on the wall clock until cancelled.
+
+        The physics clock advances in fixed steps of ``1 / physics_hz`` until it has caught up
+        with the wall clock, so a tick that starts late still moves every vehicle as far as the
+        real time that passed (a vehicle on a busy machine takes off, flies and lands as fast as
+        on an idle one). Telemetry is built once per wake-up, after the steps, from the state
+        at the wall clock: a late wake-up sends one fresh sample of each due stream, never a
+        burst of stale ones. Between wake-ups the loop yields, so every datagram that arrived
+        meanwhile is handled (and every command acknowledged) before the next physics work.
+        A backlog longer than ``MAX_CATCH_UP_S`` (the process was stopped, not merely late) is
+        not replayed: the world resumes from now and counts an overrun.
+        """
         dt = 1.0 / self.options.physics_hz
-        next_t = time.monotonic()
+        sim_t = time.monotonic()
         while True:
-            next_t += dt
             now = time.monotonic()
-            for v, f in zip(self.vehicles, self.faults):
-                if f.killed or f.frozen:
-                    continue
-                v.step(dt, now)
-                v.send_due_telemetry(now)
-            self.ticks += 1
-            delay = next_t - time.monotonic()
-            if delay < -0.25:   # far behind (machine overloaded): drop the backlog, keep real time
+            if now - sim_t > MAX_CATCH_UP_S:
                 self.overruns += 1
-                next_t = time.monotonic()
-                delay = 0.0
-            await asyncio.sleep(max(0.0, delay))
+                sim_t = now - dt
+            steps = 0
+            while sim_t + dt <= now:
+                sim_t += dt
+                for v, f in zip(self.vehicles, self.faults):
+                    if not (f.killed or f.frozen):
+                        v.step(dt, sim_t)
+                steps += 1
+            if steps:
+                self.ticks += steps
+                self.late_steps += steps - 1
+                for v, f in zip(self.vehicles, self.faults):
+                    if not (f.killed or f.frozen):
+                        v.send_due_telemetry(now)
+            await asyncio.sleep(max(0.0, sim_t + dt - time.monotonic()))
 
     # ------------------------------------------------------------------ reporting
 
@@ -298,7 +324,8 @@ class World:
         if kind == "status":
             now = time.monotonic()
             return {"ok": True, "vehicles": [{**v.summary(now), "faults": f.as_dict()}
-                                             for v, f in zip(self.vehicles, self.faults)]}
+                                             for v, f in zip(self.vehicles, self.faults)],
+                    "world": {"ticks": self.ticks, "late_steps": self.late_steps, "overruns": self.overruns}}
         target = req["vehicle"]
         indices = range(len(self.vehicles)) if target == "all" else [target]
         for i in indices:
