@@ -20,6 +20,7 @@ import sys
 from dataclasses import replace
 
 from companion.errors import ConfigError
+from companion.priority import STUB_NICE, take_priority
 
 from .dynamics import MODELS, DynamicsSpec
 from .faults import KINDS, FaultError, send_fault
@@ -72,10 +73,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "where QGroundControl listens; it tells vehicles apart by system id)")
     p.add_argument("--control-port", type=int, default=0, help="fault-injection UDP port (default: any free)")
     p.add_argument("--physics-hz", type=float, default=100.0, help="fixed physics rate [Hz] (default 100)")
-    g = p.add_argument_group("dynamics (defaults for every vehicle; a vehicles file overrides per vehicle)")
-    g.add_argument("--dynamics", choices=sorted(MODELS), default="first_order")
-    g.add_argument("--lag-s", type=float, default=0.15, help="first_order time constant [s]")
-    g.add_argument("--delay-s", type=float, default=0.0, help="command transport delay [s]")
+    g = p.add_argument_group("dynamics (for every vehicle; given here they override a scenario's dynamics; "
+                             "a vehicles file overrides them per vehicle)")
+    g.add_argument("--dynamics", choices=sorted(MODELS), default=None, help="model (default first_order)")
+    g.add_argument("--lag-s", type=float, default=None, help="first_order time constant [s] (default 0.15)")
+    g.add_argument("--delay-s", type=float, default=None,
+                   help="command delay [s]: a velocity command takes effect this late (default 0)")
+    g.add_argument("--sense-delay-s", type=float, default=None,
+                   help="sensing delay [s]: reported position and velocity (telemetry, mocap) are this old "
+                        "(default 0)")
     g.add_argument("--accel-limit", type=float, default=None, help="|acceleration| limit [m/s^2]")
     g.add_argument("--noise-std", type=float, default=0.0, help="reported position noise [m]")
     g.add_argument("--seed", type=int, default=None, help="noise seed")
@@ -142,10 +148,13 @@ def _layout(args):
         params.update(VISION_ONLY)
     elif args.position_source == "both":
         params.update(EKF2_EV_CTRL=1)
-    dyn = DynamicsSpec(model=args.dynamics, lag_s=args.lag_s, delay_s=args.delay_s,
-                       accel_limit=args.accel_limit, noise_std=args.noise_std, seed=args.seed)
+    given = {k: v for k, v in (("model", args.dynamics), ("lag_s", args.lag_s), ("delay_s", args.delay_s),
+                                ("sense_delay_s", args.sense_delay_s)) if v is not None}
+    if "lag_s" in given and "model" not in given:
+        given["model"] = "first_order"   # a lag means the first-order model
+    dyn = DynamicsSpec(**{**given, "accel_limit": args.accel_limit, "noise_std": args.noise_std, "seed": args.seed})
     if args.scenario:
-        layout = scenario_layout(args.scenario, dyn, params)
+        layout = scenario_layout(args.scenario, dyn, params, override=frozenset(given))
     elif args.vehicles_file:
         layout = file_layout(args.vehicles_file, dyn, params)
     else:
@@ -192,6 +201,10 @@ def main(argv: list[str] | None = None) -> int:
     world = World(layout, WorldOptions(base_port=args.base_port, physics_hz=args.physics_hz,
                                        control_port=args.control_port, natnet=natnet,
                                        bind_port_base=args.bind_port_base, gcs_port=args.gcs_port))
+    # The world's clock drives every vehicle's telemetry, heartbeats and acknowledgements:
+    # it takes priority over ordinary work before any thread exists (stderr: stdout's first
+    # line is the ready line).
+    take_priority(STUB_NICE, "sitl", lambda text: print(text, file=sys.stderr, flush=True))
     try:
         asyncio.run(_serve(world))
     except OSError as e:

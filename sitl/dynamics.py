@@ -11,7 +11,11 @@ hexarotor that answers slower than a quadrotor).
   (dv/dt = (u - v) / lag_s), the simplest model of a real multicopter's velocity loop.
 
 Every model also takes, from :class:`DynamicsSpec`:
-- ``delay_s``: transport delay of the command (the thesis measured about 0.7 s end to end);
+- ``delay_s``: command delay: a velocity command takes effect this late (the thesis measured
+  about 0.7 s from mocap to actuated velocity end to end);
+- ``sense_delay_s``: sensing delay: the *reported* position and velocity (telemetry, the
+  virtual OptiTrack, the autopilot's own estimate) are this old, as an estimator's or a
+  camera's pipeline makes them;
 - ``accel_limit``: |dv/dt| bound, horizontal and vertical separately [m/s^2] (None: none);
 - ``noise_std``: standard deviation of white noise added to the *reported* position [m]
   (the truth stays clean, so the noise does not random-walk the vehicle).
@@ -35,6 +39,7 @@ class DynamicsSpec:
     model: str = "first_order"
     lag_s: float = 0.15
     delay_s: float = 0.0
+    sense_delay_s: float = 0.0
     accel_limit: float | None = None
     noise_std: float = 0.0
     seed: int | None = None
@@ -42,7 +47,7 @@ class DynamicsSpec:
     def __post_init__(self) -> None:
         if self.model not in MODELS:
             raise ValueError(f"dynamics model {self.model!r} unknown; choose one of {sorted(MODELS)}")
-        for name in ("lag_s", "delay_s", "noise_std"):
+        for name in ("lag_s", "delay_s", "sense_delay_s", "noise_std"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"dynamics {name} must be a finite number >= 0, got {v!r}")
@@ -54,7 +59,7 @@ class DynamicsSpec:
     @staticmethod
     def from_dict(d: dict) -> "DynamicsSpec":
         """Build from a mapping with the field names above (unknown keys are an error)."""
-        known = {"model", "lag_s", "delay_s", "accel_limit", "noise_std", "seed"}
+        known = {"model", "lag_s", "delay_s", "sense_delay_s", "accel_limit", "noise_std", "seed"}
         extra = set(d) - known
         if extra:
             raise ValueError(f"unknown dynamics keys {sorted(extra)}; known: {sorted(known)}")
@@ -71,6 +76,7 @@ class Dynamics:
         self._t = 0.0
         self._queue: collections.deque[tuple[float, np.ndarray]] = collections.deque()
         self._delayed = np.zeros(3)
+        self._sensed: collections.deque[tuple[float, np.ndarray, np.ndarray]] = collections.deque()
         self._rng = np.random.default_rng(spec.seed)
 
     def _delayed_command(self, command: np.ndarray) -> np.ndarray:
@@ -104,20 +110,43 @@ class Dynamics:
         self.position = self.position + 0.5 * (self.velocity + v_new) * dt
         self.velocity = v_new
         self._t += dt
+        self._remember()
+
+    def _remember(self) -> None:
+        """Keep the states the sensing delay still has to report."""
+        if self.spec.sense_delay_s <= 0:
+            return
+        q = self._sensed
+        q.append((self._t, self.position.copy(), self.velocity.copy()))
+        while len(q) > 1 and q[1][0] <= self._t - self.spec.sense_delay_s + 1e-9:
+            q.popleft()
+
+    def _sensed_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(position, velocity) as sensed: ``sense_delay_s`` old (the oldest kept before that)."""
+        if self.spec.sense_delay_s <= 0 or not self._sensed:
+            return self.position, self.velocity
+        _, p, v = self._sensed[0]
+        return p, v
+
+    def measured_velocity(self) -> np.ndarray:
+        """Velocity as a sensor reports it: ``sense_delay_s`` old [m/s]."""
+        return self._sensed_state()[1].copy()
 
     def _response(self, dt: float, u: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
     def measured_position(self) -> np.ndarray:
-        """Position as a sensor reports it: truth plus ``noise_std`` white noise [m]."""
+        """Position as a sensor reports it: truth ``sense_delay_s`` ago plus ``noise_std`` white noise [m]."""
+        p = self._sensed_state()[0]
         if self.spec.noise_std <= 0:
-            return self.position.copy()
-        return self.position + self._rng.normal(0.0, self.spec.noise_std, 3)
+            return p.copy()
+        return p + self._rng.normal(0.0, self.spec.noise_std, 3)
 
     def set_state(self, position, velocity=(0.0, 0.0, 0.0)) -> None:
         """Teleport (used on the ground: a landed vehicle sits still)."""
         self.position = np.asarray(position, dtype=float).reshape(3).copy()
         self.velocity = np.asarray(velocity, dtype=float).reshape(3).copy()
+        self._sensed.clear()   # a teleport is sensed at once (it only happens on the ground)
 
 
 class SingleIntegrator(Dynamics):

@@ -6,7 +6,9 @@ Three sources, one result (:class:`Layout`):
   dynamics (lag, delay), its obstacles and target as mocap bodies;
 - ``--vehicles-file FILE``: YAML ``vehicles: [{start: [x, y] | [x, y, z], dynamics: {...},
   params: {PX4_NAME: value}, name: str}, ...]``, optional ``obstacles: [[x, y], ...]`` and
-  ``target: [x, y]``: per-vehicle dynamics and parameters (a heterogeneous swarm).
+  ``target: [x, y]``: per-vehicle dynamics and parameters (a heterogeneous swarm). The
+  dynamics keys are :class:`~sitl.dynamics.DynamicsSpec`'s: ``model``, ``lag_s``, ``delay_s``
+  (command delay), ``sense_delay_s`` (sensing delay), ``accel_limit``, ``noise_std``, ``seed``.
 """
 
 from __future__ import annotations
@@ -58,14 +60,19 @@ def row_layout(count: int, spacing_m: float = 1.0, dynamics: DynamicsSpec | None
     return Layout(vs, source=f"{count} vehicles in a row")
 
 
-def scenario_layout(path: str, dynamics: DynamicsSpec | None = None, params: dict | None = None) -> Layout:
+def scenario_layout(path: str, dynamics: DynamicsSpec | None = None, params: dict | None = None,
+                    override: frozenset[str] = frozenset()) -> Layout:
+    """The scenario's vehicles. Their dynamics are the scenario's (lag, delay), except the
+    ``dynamics`` fields named in ``override``, which the caller set on purpose (``sitl
+    --scenario F --delay-s 0.3``: the same world with slower vehicles)."""
     from companion.scenario import load_scenario   # H2's loader; raises ConfigError
 
     sc = load_scenario(path)
     base = dynamics or DynamicsSpec()
     lag = float(sc.dynamics.lag_s)
-    dyn = replace(base, model="first_order" if lag > 0 else "single_integrator",
-                  lag_s=lag if lag > 0 else base.lag_s, delay_s=float(sc.dynamics.delay_s))
+    from_scenario = {"model": "first_order" if lag > 0 else "single_integrator",
+                     "lag_s": lag if lag > 0 else base.lag_s, "delay_s": float(sc.dynamics.delay_s)}
+    dyn = replace(base, **{k: v for k, v in from_scenario.items() if k not in override})
     starts = sc.start_positions()
     vs = tuple(VehicleConfig(index=i, start=(float(p[0]), float(p[1]), 0.0), dynamics=dyn,
                              params=dict(params or {})) for i, p in enumerate(starts))
@@ -100,7 +107,8 @@ def file_layout(path: str, dynamics: DynamicsSpec | None = None, params: dict | 
         if v.get("dynamics") is not None:
             try:
                 dyn = DynamicsSpec.from_dict({**{k: getattr(dyn, k) for k in ("model", "lag_s", "delay_s",
-                                                                              "accel_limit", "noise_std")},
+                                                                              "sense_delay_s", "accel_limit",
+                                                                              "noise_std")},
                                               **v["dynamics"]})
             except (TypeError, ValueError) as e:
                 raise ConfigError(file, f"{key}.dynamics", str(e)) from None
