@@ -5,10 +5,11 @@ verdict; :class:`FailsafeSupervisor` combines them into one :class:`Decision` pe
 by priority. The agent loop (``companion.app.agent``) feeds them and acts; the tests drive them
 with made-up times. What each failsafe does:
 
-- stale pose: no fresh pose for ``pose_stale_hold_s`` -> HOLD (zero velocity); for
-  ``pose_stale_land_s`` -> LAND (latched: a pose that comes back does not undo a landing).
-- autopilot link: no telemetry for ``link_lost_s`` or MAVSDK reports disconnected -> STOP
-  commanding (nothing reaches PX4 anyway; its own offboard-loss failsafe takes over) and say so.
+- stale pose: no fresh pose for ``pose_stale_hold_s`` (of time our loop was awake, as every
+  age here: see :class:`AwakeAge`) -> HOLD (zero velocity); for ``pose_stale_land_s`` -> LAND (latched: a pose that comes back does not undo a landing).
+- autopilot link: no telemetry, or MAVSDK reporting disconnected, for ``link_lost_s`` of time
+  our own loop was awake -> STOP commanding (nothing reaches PX4 anyway; its own offboard-loss
+  failsafe takes over) and say so. A late packet after our loop was starved is not a loss.
 - offboard guard: once in offboard, a mode we did not ask for means the pilot (or PX4's own
   failsafe) took the vehicle: stop commanding and never start offboard again (latched).
 - neighbours: a swarm with peers that sees none for ``neighbours_lost_hold_s`` -> HOLD until
@@ -45,13 +46,16 @@ class PoseStaleness:
     hold_after_s: float
     land_after_s: float
     _landing: bool = False
+    _age: "AwakeAge" = field(default_factory=lambda: AwakeAge())
 
     def update(self, now: float, last_pose_t: float | None) -> PoseVerdict:
+        """``now`` and ``last_pose_t`` on one clock; the age counts only time our loop was
+        awake (:class:`AwakeAge`): a pose that waited for a starved loop is not stale."""
+        age = self._age.update(now, last_pose_t)
         if self._landing:
             return PoseVerdict.LAND
-        if last_pose_t is None:
+        if age is None:
             return PoseVerdict.HOLD
-        age = now - last_pose_t
         if age >= self.land_after_s:
             self._landing = True
             return PoseVerdict.LAND
@@ -60,17 +64,60 @@ class PoseStaleness:
         return PoseVerdict.OK
 
 
+# A tick interval up to this long is counted in full in a datum's age; a longer one (our own
+# loop or process was not running) only this much: a packet that waited for us is late, not lost.
+AWAKE_CREDIT_S = 0.1
+
+
+@dataclass
+class AwakeAge:
+    """The age of the latest datum on a clock that runs only while our loop is awake.
+
+    Each update advances the clock by the time since the previous update, counted up to
+    :data:`AWAKE_CREDIT_S`. When the agent's loop (or its whole process) was starved, what it
+    did not see meanwhile was waiting in a socket or a queue: that gap is ours, and it must
+    not make a datum look old. A source that is really silent ages while we are awake, and a
+    monitor trips after its limit of that (later only when we ourselves are badly starved).
+    """
+
+    _prev_now: float | None = None
+    _clock: float = 0.0
+    _seen_t: float | None = None
+    _at: float | None = None
+
+    def update(self, now: float, t: float | None) -> float | None:
+        """Age [s] of the datum stamped ``t`` [s, same clock as ``now``]; None before any."""
+        first = self._prev_now is None
+        step = 0.0 if first else min(max(now - self._prev_now, 0.0), AWAKE_CREDIT_S)
+        self._prev_now = now
+        self._clock += step
+        if t is not None and t != self._seen_t:
+            self._seen_t = t
+            real = max(now - t, 0.0)
+            # It arrived since the previous update: at most that long ago on this clock.
+            self._at = self._clock - (real if first else min(real, step))
+        return None if self._at is None else self._clock - self._at
+
+
 @dataclass
 class LinkMonitor:
-    """Autopilot link: lost when MAVSDK says disconnected or telemetry is older than ``lost_after_s``."""
+    """Autopilot link: lost when telemetry has been silent, or MAVSDK has said disconnected,
+    for ``lost_after_s`` of time our loop was awake (:class:`AwakeAge`). MAVSDK's
+    "disconnected" is its own heartbeat timeout, judged by a thread that a busy machine
+    delays just as much: it counts only while it lasts, on the same clock."""
 
     lost_after_s: float
     lost: bool = False
+    _telemetry: AwakeAge = field(default_factory=AwakeAge)
+    _connection: AwakeAge = field(default_factory=AwakeAge)
 
     def update(self, now: float, last_telemetry_t: float | None, connected: bool) -> bool:
         """Returns True while the link is lost."""
-        silent = last_telemetry_t is None or (now - last_telemetry_t) >= self.lost_after_s
-        self.lost = (not connected) or silent
+        silent = self._telemetry.update(now, last_telemetry_t)
+        # "connected" is a datum stamped now whenever MAVSDK says so.
+        disconnected = self._connection.update(now, now if connected else None)
+        self.lost = (silent is None or silent >= self.lost_after_s
+                     or disconnected is None or disconnected >= self.lost_after_s)
         return self.lost
 
 

@@ -40,6 +40,14 @@ class LoopWatchdog:
         self.stalled_at: float | None = None
         self._thread = threading.Thread(target=self._run, name="loop-watchdog", daemon=True)
         self._check_s = max(0.005, timeout_s / 6.0)
+        # The silence is judged on a clock that advances only while this thread runs, by at
+        # most this much per check: when the whole process was not scheduled, the loop could
+        # not beat either, and that is the machine's lateness, not a stalled loop.
+        self._credit_cap_s = max(2.0 * self._check_s, timeout_s / 2.0)
+        self._awake_clock = 0.0
+        self._awake_beat = 0.0
+        self._seen_beat: float | None = None
+        self._prev_check: float | None = None
 
     def start(self) -> None:
         self._last_beat = self._clock()
@@ -48,6 +56,7 @@ class LoopWatchdog:
     def arm(self) -> None:
         """Start watching (once the loop is commanding the vehicle)."""
         self._last_beat = self._clock()
+        self._prev_check = None
         self._armed = True
 
     def disarm(self) -> None:
@@ -71,10 +80,11 @@ class LoopWatchdog:
             if not self._armed:
                 continue
             now = self._clock()
-            event = self.detector.update(now, self._last_beat)
+            beat = self._last_beat
+            event = self.detector.update(*self._awake_times(now, beat))
             if event is None:
                 continue
-            age = now - self._last_beat
+            age = now - beat
             try:
                 if event == "stall":
                     self.stall_count += 1
@@ -88,3 +98,15 @@ class LoopWatchdog:
                     self._on_recover(now - (self.stalled_at or now))
             except Exception:  # the watchdog must outlive whatever its callbacks hit
                 log.exception("watchdog action failed")
+
+    def _awake_times(self, now: float, beat: float) -> tuple[float, float]:
+        """(now, last beat) on the awake clock: real time, except that a check that came late
+        adds only ``_credit_cap_s``."""
+        step = 0.0 if self._prev_check is None else min(max(now - self._prev_check, 0.0), self._credit_cap_s)
+        self._prev_check = now
+        self._awake_clock += step
+        if beat != self._seen_beat:
+            self._seen_beat = beat
+            # the beat happened since the previous check: at most that long ago on this clock
+            self._awake_beat = self._awake_clock - min(max(now - beat, 0.0), step)
+        return self._awake_clock, self._awake_beat

@@ -6,25 +6,57 @@ from companion.app.failsafe import (Action, BarrierVerdict, FailsafeSupervisor, 
 from companion.config import FailsafeSettings
 
 
+def _ticks(t0: float, t1: float, dt: float = 0.02):
+    """Tick times of a loop that runs on time from t0 up to (not including) t1."""
+    n = int(round((t1 - t0) / dt))
+    return [t0 + k * dt for k in range(n)]
+
+
 def test_stale_pose_holds_then_lands_and_landing_is_latched():
     m = PoseStaleness(hold_after_s=0.5, land_after_s=3.0)
     assert m.update(10.0, 10.0) is PoseVerdict.OK
-    assert m.update(10.49, 10.0) is PoseVerdict.OK
-    assert m.update(10.5, 10.0) is PoseVerdict.HOLD
-    assert m.update(10.6, 10.55) is PoseVerdict.OK          # pose back before land: resume
-    assert m.update(13.54, 10.55) is PoseVerdict.HOLD
-    assert m.update(13.55, 10.55) is PoseVerdict.LAND
+    assert all(m.update(t, 10.0) is PoseVerdict.OK for t in _ticks(10.02, 10.48))
+    assert m.update(10.50, 10.0) is PoseVerdict.HOLD
+    assert m.update(10.52, 10.51) is PoseVerdict.OK          # pose back before land: resume
+    verdicts = [m.update(t, 10.51) for t in _ticks(10.54, 13.56)]
+    assert set(verdicts[:-2]) == {PoseVerdict.OK, PoseVerdict.HOLD} and verdicts[-1] is PoseVerdict.LAND
     assert m.update(13.6, 13.6) is PoseVerdict.LAND          # a pose that comes back does not undo it
     assert PoseStaleness(0.5, 3.0).update(0.0, None) is PoseVerdict.HOLD
 
 
+def test_a_pose_that_waited_for_our_starved_loop_is_not_stale():
+    m = PoseStaleness(hold_after_s=0.5, land_after_s=3.0)
+    assert m.update(10.0, 10.0) is PoseVerdict.OK
+    # Our loop did not run for 4 s; when it does, the newest pose it finds is that old (it
+    # was still queued) and a fresher one comes with the next tick: neither is stale.
+    assert m.update(14.0, 10.0) is PoseVerdict.OK
+    assert m.update(14.02, 14.01) is PoseVerdict.OK
+    # A pose that really stopped ages while we are awake, even when we are starved too.
+    verdicts = [m.update(14.02 + 0.5 * k, 14.01) for k in range(1, 40)]
+    assert PoseVerdict.HOLD in verdicts and verdicts[-1] is PoseVerdict.LAND
+
+
 def test_link_lost_on_silence_or_disconnect():
     m = LinkMonitor(lost_after_s=1.5)
-    assert not m.update(5.0, 4.0, True)
-    assert m.update(5.5, 4.0, True)
-    assert m.update(5.0, 5.0, False)
-    assert not m.update(5.1, 5.0, True)                     # back
-    assert m.update(0.0, None, True)
+    assert not m.update(4.0, 4.0, True)
+    assert not any(m.update(t, 4.0, True) for t in _ticks(4.02, 5.48))
+    assert m.update(5.5, 4.0, True)                           # silent 1.5 s while we were awake
+    assert not m.update(5.52, 5.51, True)                     # back
+    assert not any(m.update(t, t, False) for t in _ticks(5.54, 7.02))
+    assert m.update(7.04, 7.04, False)                        # MAVSDK said disconnected for 1.5 s
+    assert not m.update(7.06, 7.06, True)
+    assert LinkMonitor(1.5).update(0.0, None, True)           # never heard at all
+
+
+def test_link_is_not_lost_when_only_our_own_loop_was_late():
+    m = LinkMonitor(lost_after_s=1.5)
+    assert not m.update(4.0, 4.0, True)
+    # The process was starved for 3 s: telemetry and MAVSDK's heartbeat watchdog were just as
+    # late. The first tick back finds old telemetry and "disconnected"; the next, fresh data.
+    assert not m.update(7.0, 4.0, False)
+    assert not m.update(7.02, 7.01, True)
+    # A link that really dropped is judged lost even by a loop that runs late every tick.
+    assert any(m.update(7.02 + 0.4 * k, 7.01, True) for k in range(1, 20))
 
 
 def test_offboard_guard_never_reenters_after_a_takeover():
@@ -97,6 +129,8 @@ def test_supervisor_priorities():
     s.offboard.engaged()
     assert s.step(_inputs(0.0)).action is Action.FLY
     assert s.step(_inputs(1.0, stop_requested=True)).action is Action.HOLD
+    for t in _ticks(1.02, 2.0):
+        s.step(_inputs(t, last_pose_t=1.0))
     d = s.step(_inputs(2.0, last_pose_t=1.0))
     assert d.action is Action.HOLD and d.reasons == ("pose stale",)
     d = s.step(_inputs(3.0, land_requested=True, stop_requested=True))
@@ -121,5 +155,6 @@ def test_supervisor_pose_stale_long_lands():
     s = FailsafeSupervisor.from_settings(FailsafeSettings(pose_stale_hold_s=0.5, pose_stale_land_s=3.0))
     s.offboard.engaged()
     assert s.step(_inputs(0.0)).action is Action.FLY
-    assert s.step(_inputs(0.6, last_pose_t=0.0)).action is Action.HOLD
-    assert s.step(_inputs(3.0, last_pose_t=0.0)).action is Action.LAND
+    actions = {round(t, 2): s.step(_inputs(t, last_pose_t=0.0)).action for t in _ticks(0.02, 3.02)}
+    assert actions[0.48] is Action.FLY and actions[0.5] is Action.HOLD and actions[2.98] is Action.HOLD
+    assert actions[3.0] is Action.LAND
