@@ -83,7 +83,7 @@ class FailsafeSettings:
     watchdog_periods: float = 3.0       # control loop silent this many periods -> zero velocity
     stall_resume_s: float = 1.0         # a stall shorter than this resumes flying; longer -> land
     on_sigterm: SigtermAction = "land"
-    land_timeout_s: float = 20.0        # how long to wait for touchdown before giving up
+    land_timeout_s: float = 30.0        # how long to wait for touchdown (PX4: LAND to disarmed 8-14 s)
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,12 @@ from companion.flight.gate import NonFiniteVelocity, SetpointGate
 
 log = logging.getLogger("companion.flight")
 
-LAND_ATTEMPTS = 4   # land commands before giving up (each is MAVSDK's own ~2 s of retries)
+LAND_ATTEMPTS = 4   # land commands before giving up (each is MAVSDK's own retries, see below)
+# How long MAVSDK waits for each command's ACK before it re-sends (it re-sends a few times, then
+# reports TIMEOUT). MAVSDK's own default suits an idle bench; on a busy machine or a radio link
+# an ACK that takes longer than that is late, not lost, and ground stations wait about this long.
+COMMAND_TIMEOUT_S = 1.0
+MODE_SHOWN_WITHIN_S = 2.0   # a mode change shows in the heartbeat (1 Hz) within this [s]
 
 
 class FlightError(RuntimeError):
@@ -96,6 +101,7 @@ class MavsdkFlight:
 
         config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._mavsdk = Mavsdk(config)
+        _set_command_timeout(self._mavsdk, COMMAND_TIMEOUT_S)
         try:
             await self._mavsdk.add_any_connection(self.url)
         except Exception as e:
@@ -205,16 +211,32 @@ class MavsdkFlight:
         await self._wait_until("armed", lambda: self.telemetry.armed, timeout_s)
 
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
-        """Take off to ``altitude_m`` [m above the take-off point, world z up] and wait for it."""
+        """Take off to ``altitude_m`` [m above the take-off point, world z up] and wait for it.
+
+        Setting the altitude is a parameter transfer that a busy link can make slow; PX4 disarms
+        a vehicle left armed on the ground for COM_DISARM_PRFLT meanwhile. That is our doing
+        (we armed it moments ago), so it is armed again once; a vehicle that disarms while
+        climbing, or again, fails the takeoff at once rather than at the timeout."""
         try:
             await self._action.set_takeoff_altitude(float(altitude_m))
+            if not self.telemetry.armed:
+                log.warning("the autopilot disarmed while the takeoff altitude was set (preflight "
+                            "auto-disarm): arming again")
+                await self.arm()
             await self._action.takeoff()
+        except FlightError:
+            raise
         except Exception as e:
             raise FlightError(f"takeoff refused: {e}") from e
 
         def high_enough() -> bool:
             p = self.telemetry.position
-            return p is not None and p[2] >= 0.9 * altitude_m and self.telemetry.landed_state == "IN_AIR"
+            if p is not None and p[2] >= 0.9 * altitude_m and self.telemetry.landed_state == "IN_AIR":
+                return True
+            if not self.telemetry.armed:
+                raise FlightError(f"the autopilot disarmed during takeoff (mode {self.telemetry.flight_mode}, "
+                                  f"landed {self.telemetry.landed_state}; last text {self.telemetry.status_texts[-1:]})")
+            return False
 
         await self._wait_until(f"altitude {altitude_m:.2f} m", high_enough, timeout_s)
 
@@ -288,13 +310,21 @@ class MavsdkFlight:
         self.gate.close()
         # MAVSDK gives up on an unacknowledged command after a few retries (~2 s); a busy link
         # must not leave the vehicle in the air: ask again, while the last (zero) setpoint streams.
+        def landing() -> bool:
+            t = self.telemetry
+            return t.flight_mode == "LAND" or not t.armed or t.landed_state == "ON_GROUND"
+
         for attempt in range(1, LAND_ATTEMPTS + 1):
             try:
                 await self._action.land()
                 break
             except Exception as e:
-                if self.telemetry.flight_mode == "LAND":
-                    break  # the ack was lost, the mode change was not
+                # A late ACK is not a refusal: the heartbeat shows whether PX4 took the mode.
+                with contextlib.suppress(FlightError):
+                    await self._wait_until("LAND mode", landing, MODE_SHOWN_WITHIN_S)
+                if landing():
+                    log.info("land: no acknowledgement (%s), but the autopilot is landing", e)
+                    break
                 if attempt == LAND_ATTEMPTS:
                     raise FlightError(f"land refused {LAND_ATTEMPTS} times: {e}") from e
                 log.warning("land not acknowledged (%s): asking again (%d/%d)", e, attempt + 1, LAND_ATTEMPTS)
@@ -339,3 +369,19 @@ class MavsdkFlight:
             with contextlib.suppress(Exception):
                 self._mavsdk.destroy()
             self._mavsdk = None
+
+
+def _set_command_timeout(mavsdk, timeout_s: float) -> None:
+    """MAVSDK's per-command ACK timeout (C++ ``Mavsdk::set_timeout_s``). The Python binding does
+    not wrap it, so it is called through the binding's own library handle; a binding without
+    it keeps MAVSDK's default (logged once)."""
+    import ctypes
+
+    try:
+        inner = mavsdk._mavsdk
+        fn = inner._lib.mavsdk_set_timeout_s
+        fn.argtypes = [ctypes.c_void_p, ctypes.c_double]
+        fn.restype = None
+        fn(inner._handle, float(timeout_s))
+    except Exception as e:  # pragma: no cover - depends on the binding's version
+        log.info("MAVSDK command timeout left at its default (%r)", e)
