@@ -1,13 +1,20 @@
-"""Scheduling priority a process takes for itself: the stub's clock, the agent's control path.
+"""Scheduling priority a process or thread takes for itself.
 
-On a busy machine the kernel shares the CPU by niceness. A vehicle stub whose physics tick
-runs late sends its telemetry, heartbeats and acknowledgements late, and an agent whose loop
-runs late sends its setpoints late and reads stale telemetry: both look like a bad link to the
-other side. So each of these processes asks, once at start and before it starts any thread
-(on Linux niceness is per thread, and a new thread inherits its creator's), for a lower nice
-value than ordinary work. Lowering niceness needs privilege (root, CAP_SYS_NICE or an
-RLIMIT_NICE allowance); without it the process runs as it is and says so in one line: every
-timing judgement in the stack has a margin for a late loop, priority only makes lateness rarer.
+On a busy machine the kernel shares the CPU by niceness. The vehicle stub is the one process
+every agent waits on: when its clock runs late it sends telemetry, heartbeats and
+acknowledgements late, which every agent sees as a bad link. So the stub asks, once at start
+and before it starts any thread (on Linux niceness is per thread, and a new thread inherits its
+creator's), for a lower nice value than ordinary work. Lowering niceness needs privilege (root,
+CAP_SYS_NICE or an RLIMIT_NICE allowance); without it the process runs as it is and says so in
+one line: every timing judgement in the stack has a margin for a late loop, and priority only
+makes lateness rarer.
+
+Agents do not lower their niceness: six of them at a raised priority, with the stub, take the
+CPU from the kernel's own network work (softirq processing runs in ksoftirqd at ordinary
+priority when the CPU is busy), and then every loopback packet between them and the stub is
+late. What an agent may always do is give its helpers less: :func:`yield_priority` raises the
+niceness of the calling thread only (the flight recorder's writer), so the control path wins
+within its own process.
 
 A process already at or below the asked value (systemd's ``Nice=``, a caller's choice) is left
 alone.
@@ -18,12 +25,10 @@ from __future__ import annotations
 import os
 from typing import Callable
 
-__all__ = ["AGENT_NICE", "STUB_NICE", "take_priority"]
+__all__ = ["HELPER_NICE_STEP", "STUB_NICE", "take_priority", "yield_priority"]
 
-# The stub is the "hardware" every agent waits on, so it comes first; agents come before
-# ordinary work (builds, tests, other users' jobs) but after the stub.
-STUB_NICE = -10
-AGENT_NICE = -5
+STUB_NICE = -10        # the stub's clock comes before ordinary work (builds, tests, other jobs)
+HELPER_NICE_STEP = 5   # a helper thread runs this much nicer than the thread that started it
 
 ENV_DISABLE = "COMPANION_NO_PRIORITY"   # "1": never touch niceness (profiling, fairness tests)
 
@@ -45,3 +50,13 @@ def take_priority(nice: int, who: str, say: Callable[[str], None]) -> int:
         return current
     say(f"{who}: running at nice {nice} (was {current}) so that a busy machine does not make it late")
     return nice
+
+
+def yield_priority(step: int = HELPER_NICE_STEP) -> None:
+    """Make the calling thread ``step`` nicer (always allowed); never raises. On Linux this is
+    the calling thread only, so call it first thing in the helper thread itself."""
+    try:
+        current = os.getpriority(os.PRIO_PROCESS, 0)
+        os.setpriority(os.PRIO_PROCESS, 0, min(19, current + step))
+    except (AttributeError, OSError):
+        pass

@@ -26,6 +26,7 @@ __all__ = ["GeoRef", "TelemetryScheduler", "DEFAULT_RATES_HZ", "PX4_VERSION"]
 M = mavlink2
 EARTH_RADIUS_M = 6_371_000.0
 PX4_VERSION = (1, 16, 0)
+FAST_STREAM_S = 0.1   # default streams faster than this thin out when the world is busy
 
 
 @dataclass(frozen=True)
@@ -224,6 +225,8 @@ class TelemetryScheduler:
         self._interval: dict[int, float | None] = {}
         self._due: dict[int, float] = {}
         self._once: set[int] = set()
+        self._requested: set[int] = set()   # rates a client set: always kept
+        self.rate_scale = 1.0               # the world's interval multiplier for the others
         for msg_id, hz in DEFAULT_RATES_HZ.items():
             self._interval[msg_id] = 1.0 / hz if hz > 0 else None
             self._due[msg_id] = now
@@ -234,6 +237,10 @@ class TelemetryScheduler:
 
     def set_interval(self, msg_id: int, interval_us: float, now: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 stop, 0 default rate, >0 that interval [us]."""
+        if math.isfinite(interval_us) and interval_us > 0:
+            self._requested.add(msg_id)
+        else:
+            self._requested.discard(msg_id)
         if not math.isfinite(interval_us) or interval_us < 0:
             self._interval[msg_id] = None
         elif interval_us == 0:
@@ -265,6 +272,8 @@ class TelemetryScheduler:
             if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT and now - vehicle.last_heartbeat_sent < 0.5 * iv:
                 self._due[msg_id] = vehicle.last_heartbeat_sent + iv   # a mode change just sent one
                 continue
+            if msg_id not in self._requested and iv < FAST_STREAM_S:
+                iv *= self.rate_scale          # a busy world thins the fast default streams
             self.send_now(vehicle, msg_id, now)
             nxt = self._due[msg_id] + iv
             self._due[msg_id] = nxt if nxt > now else now + iv

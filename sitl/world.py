@@ -31,6 +31,10 @@ __all__ = ["World", "WorldOptions", "NatNetOptions"]
 
 PEER_TTL_S = 10.0
 MAX_CATCH_UP_S = 1.0       # physics backlog replayed after a late wake-up [s]; longer: skipped
+MAX_STEP_S = 0.05          # longest physics step when catching up [s]
+BUSY_BUDGET = 0.5          # share of the wall clock the world may use before streams thin out
+MAX_RATE_SCALE = 4.0       # unrequested streams slow down at most this much
+RATE_ADAPT_S = 2.0         # time constant of that adaptation [s]
 SOCKET_BUFFER_BYTES = 1 << 20  # per vehicle socket: a late wake-up finds every command still queued
 
 
@@ -173,6 +177,10 @@ class World:
         self.ticks = 0
         self.late_steps = 0    # physics steps run to catch up after a late wake-up
         self.overruns = 0      # backlogs too long to replay (the process was stopped)
+        self.wakeups = 0       # physics wake-ups (ticks - late_steps when every one stepped)
+        self.busy_s = 0.0      # time spent stepping and sending telemetry [s]
+        self.busy_fraction = 0.0   # smoothed share of the wall clock spent so
+        self.rate_scale = 1.0      # interval multiplier of unrequested streams (see run)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -207,39 +215,66 @@ class World:
             self._control.close()
 
     async def run(self) -> None:
-        """Fixed-step physics on the wall clock until cancelled.
+        """Physics on the wall clock until cancelled, within the machine's means.
 
-        The physics clock advances in fixed steps of ``1 / physics_hz`` until it has caught up
-        with the wall clock, so a tick that starts late still moves every vehicle as far as the
-        real time that passed (a vehicle on a busy machine takes off, flies and lands as fast as
-        on an idle one). Telemetry is built once per wake-up, after the steps, from the state
-        at the wall clock: a late wake-up sends one fresh sample of each due stream, never a
-        burst of stale ones. Between wake-ups the loop yields, so every datagram that arrived
-        meanwhile is handled (and every command acknowledged) before the next physics work.
+        Each wake-up advances the physics clock until it has caught up with the wall clock,
+        so a tick that starts late still moves every vehicle as far as the real time that
+        passed (on a busy machine a vehicle takes off, flies and lands as fast as on an idle
+        one). On time, that is one step of ``1 / physics_hz``; late, the backlog is covered in
+        steps of up to ``MAX_STEP_S`` (every model integrates any step exactly or stably), so
+        catching up costs little more than one tick: a stub that replayed every missed tick
+        would fall further behind each time. Telemetry is built once per wake-up, from the
+        state at the wall clock: a late wake-up sends one fresh sample of each due stream,
+        never a burst of stale ones. Between wake-ups the loop yields, so every datagram that
+        arrived meanwhile is handled (and every command acknowledged).
+
+        When the world needs more than ``BUSY_BUDGET`` of the wall clock, the streams nobody
+        asked for by rate thin out (PX4's mavlink module does the same when a link's data rate
+        is exceeded); heartbeats, acknowledgements, replies and requested streams never do.
         A backlog longer than ``MAX_CATCH_UP_S`` (the process was stopped, not merely late) is
         not replayed: the world resumes from now and counts an overrun.
         """
         dt = 1.0 / self.options.physics_hz
+        max_step = max(dt, MAX_STEP_S)
         sim_t = time.monotonic()
+        prev_wake = sim_t
         while True:
             now = time.monotonic()
             if now - sim_t > MAX_CATCH_UP_S:
                 self.overruns += 1
                 sim_t = now - dt
             steps = 0
+            self.wakeups += 1
             while sim_t + dt <= now:
-                sim_t += dt
+                h = min(max_step, now - sim_t)
+                sim_t += h
                 for v, f in zip(self.vehicles, self.faults):
                     if not (f.killed or f.frozen):
-                        v.step(dt, sim_t)
+                        v.step(h, sim_t)
                 steps += 1
             if steps:
                 self.ticks += steps
                 self.late_steps += steps - 1
                 for v, f in zip(self.vehicles, self.faults):
                     if not (f.killed or f.frozen):
+                        v.telemetry.rate_scale = self.rate_scale
                         v.send_due_telemetry(now)
+            busy = time.monotonic() - now
+            self.busy_s += busy
+            self._adapt_rates(busy, now - prev_wake)
+            prev_wake = now
             await asyncio.sleep(max(0.0, sim_t + dt - time.monotonic()))
+
+    def _adapt_rates(self, busy_s: float, period_s: float) -> None:
+        """Slowly scale the unrequested streams' intervals so that the world's busy fraction
+        stays near BUSY_BUDGET (1: full rate, at most MAX_RATE_SCALE)."""
+        if period_s <= 0:
+            return
+        frac = min(busy_s / period_s, 1.0)
+        k = min(period_s / RATE_ADAPT_S, 1.0)
+        self.busy_fraction += k * (frac - self.busy_fraction)
+        target = self.rate_scale * self.busy_fraction / BUSY_BUDGET
+        self.rate_scale = min(MAX_RATE_SCALE, max(1.0, self.rate_scale + k * (target - self.rate_scale)))
 
     # ------------------------------------------------------------------ reporting
 
@@ -325,7 +360,9 @@ class World:
             now = time.monotonic()
             return {"ok": True, "vehicles": [{**v.summary(now), "faults": f.as_dict()}
                                              for v, f in zip(self.vehicles, self.faults)],
-                    "world": {"ticks": self.ticks, "late_steps": self.late_steps, "overruns": self.overruns}}
+                    "world": {"ticks": self.ticks, "late_steps": self.late_steps, "overruns": self.overruns,
+                              "wakeups": self.wakeups, "busy_s": round(self.busy_s, 3),
+                              "rate_scale": round(self.rate_scale, 2)}}
         target = req["vehicle"]
         indices = range(len(self.vehicles)) if target == "all" else [target]
         for i in indices:

@@ -126,6 +126,9 @@ class FlightRecorder:
     def _run(self) -> None:
         from mcap.writer import Writer
 
+        from companion.priority import yield_priority
+
+        yield_priority()   # a record that is written late is fine; a control tick that is late is not
         try:
             with open(self.path, "wb") as f:
                 w = Writer(f, chunk_size=32 * 1024)

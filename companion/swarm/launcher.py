@@ -109,7 +109,7 @@ class SwarmOptions:
     swarm_name: str | None = None       # default: unique per run (Zenoh key prefix)
     rate_hz: float = DEFAULT_RATE_HZ
     startup_timeout_s: float = 90.0     # SITL ready + agents airborne and waiting
-    land_timeout_s: float = 40.0        # from the land command until every agent exited
+    land_timeout_s: float = 60.0        # from the land command until every agent exited (each lands, then disarms)
     stop_when_located: bool = True
     agent_env: dict[int, dict[str, str]] = field(default_factory=dict)  # by agent index
     config_overrides: dict[int, dict[str, Any]] = field(default_factory=dict)

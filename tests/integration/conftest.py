@@ -10,6 +10,10 @@ from __future__ import annotations
 import importlib
 import json
 import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -103,3 +107,80 @@ def processes_mentioning(text: str) -> list[tuple[int, str]]:
         if text in cmd and state not in ("Z", "X"):
             out.append((int(entry), cmd))
     return out
+
+
+# --------------------------------------------------------------------------- CPU load
+
+HOG_COUNT = 2          # one per core of the smallest machine the suite must hold on
+HOG_LIMIT_S = 400.0    # a hog ends by itself after this, whatever happens to the test run
+
+# Spins on the clock so that its own limit holds even if nobody ever signals it.
+_HOG = "import sys, time\nend = time.monotonic() + float(sys.argv[1])\nwhile time.monotonic() < end:\n    pass\n"
+
+
+@pytest.fixture
+def cpu_hogs():
+    """Two busy processes of ordinary priority for the length of one test: the machine is
+    as busy as a shared CI runner or a companion computer that also runs a logger.
+
+    Each hog is its own process group (so nothing it might start outlives it) with a hard
+    time limit inside itself; teardown ends each by its process group id and reaps it.
+    Yields the Popen objects."""
+    hogs: list[subprocess.Popen] = []
+    try:
+        for _ in range(HOG_COUNT):
+            hogs.append(subprocess.Popen([sys.executable, "-c", _HOG, str(HOG_LIMIT_S)],
+                                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                         stderr=subprocess.DEVNULL, start_new_session=True))
+        yield hogs
+    finally:
+        for hog in hogs:
+            if hog.poll() is None:
+                try:
+                    os.killpg(hog.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+        for hog in hogs:
+            hog.wait(timeout=10)
+
+
+def busy_while(hogs) -> bool:
+    """Whether every hog was still running (so the load was really there throughout)."""
+    return all(h.poll() is None for h in hogs)
+
+
+# Journal lines that mean a failsafe acted. In a flight where nothing failed, any of them is a
+# false one: the link, the pose and the loop were only late.
+FALSE_FAILSAFE_MARKERS = (
+    "autopilot link lost", "pose stale", "control loop stalled", "control loop silent",
+    "no neighbours", "failsafe: STOP", "timed out", "refused", "emergency", "internal error",
+)
+
+
+def false_failsafes(result) -> dict[str, list[str]]:
+    """Per agent log, the journal lines of failsafes that acted (empty when none did)."""
+    out: dict[str, list[str]] = {}
+    for name, path in sorted(result.logs.items()):
+        if not name.startswith("agent-"):
+            continue
+        try:
+            text = Path(path).read_text(errors="replace")
+        except OSError:
+            out[name] = ["(no log)"]
+            continue
+        hits = [line for line in text.splitlines() if any(m in line for m in FALSE_FAILSAFE_MARKERS)]
+        if hits:
+            out[name] = hits[:10]
+    return out
+
+
+def load_average() -> float:
+    """The 1-minute load average (what the machine was like while the flight ran)."""
+    return os.getloadavg()[0]
+
+
+def wait_for_load(hogs, seconds: float = 3.0) -> None:
+    """Let the hogs get going before the flight starts (the first seconds are the start-up)."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and busy_while(hogs):
+        time.sleep(0.2)
