@@ -9,12 +9,16 @@ CAP_SYS_NICE or an RLIMIT_NICE allowance); without it the process runs as it is 
 one line: every timing judgement in the stack has a margin for a late loop, and priority only
 makes lateness rarer.
 
-Agents do not lower their niceness: six of them at a raised priority, with the stub, take the
-CPU from the kernel's own network work (softirq processing runs in ksoftirqd at ordinary
-priority when the CPU is busy), and then every loopback packet between them and the stub is
-late. What an agent may always do is give its helpers less: :func:`yield_priority` raises the
-niceness of the calling thread only (the flight recorder's writer), so the control path wins
-within its own process.
+With the kernel's autogroup scheduling (the default on desktop and many server kernels) the
+CPU is first shared between sessions, and a process's niceness only counts inside its own
+session. The stub runs in a session of its own (the launcher starts every child that way), so
+it also sets its session's niceness (``/proc/self/autogroup``); a process that does not lead
+its own session leaves that alone, as it would change its whole terminal's share.
+
+Agents keep ordinary priority: they are as many as the vehicles, and each is already its own
+session with an equal share. What an agent may always do is give its helpers less:
+:func:`yield_priority` raises the niceness of the calling thread only (the flight recorder's
+writer), so the control path wins within its own process.
 
 A process already at or below the asked value (systemd's ``Nice=``, a caller's choice) is left
 alone.
@@ -48,8 +52,21 @@ def take_priority(nice: int, who: str, say: Callable[[str], None]) -> int:
         say(f"{who}: running at nice {current} (could not take nice {nice}: {e.strerror or e}); "
             "a busy machine will make it later")
         return current
-    say(f"{who}: running at nice {nice} (was {current}) so that a busy machine does not make it late")
+    group = _take_session_priority(nice)
+    say(f"{who}: running at nice {nice} (was {current}{group}) so that a busy machine does not make it late")
     return nice
+
+
+def _take_session_priority(nice: int) -> str:
+    """Set the autogroup niceness of our own session; returns a note for the log line."""
+    try:
+        if os.getsid(0) != os.getpid():
+            return ""
+        with open("/proc/self/autogroup", "w", encoding="ascii") as f:
+            f.write(str(nice))
+        return f"; session nice {nice}"
+    except OSError:   # no autogroup scheduling, or not allowed: the thread niceness still counts
+        return ""
 
 
 def yield_priority(step: int = HELPER_NICE_STEP) -> None:

@@ -10,9 +10,7 @@ everything; :meth:`World.run` runs until cancelled.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
-import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -35,7 +33,6 @@ MAX_STEP_S = 0.05          # longest physics step when catching up [s]
 BUSY_BUDGET = 0.5          # share of the wall clock the world may use before streams thin out
 MAX_RATE_SCALE = 4.0       # unrequested streams slow down at most this much
 RATE_ADAPT_S = 2.0         # time constant of that adaptation [s]
-SOCKET_BUFFER_BYTES = 1 << 20  # per vehicle socket: a late wake-up finds every command still queued
 
 
 @dataclass(frozen=True)
@@ -89,12 +86,6 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
 
     def connection_made(self, transport) -> None:
         self.transport = transport
-        sock = transport.get_extra_info("socket")
-        for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
-            # The kernel caps this at net.core.[rw]mem_max for an unprivileged process; any
-            # larger buffer than the default helps a stub that wakes late keep every command.
-            with contextlib.suppress(OSError):
-                sock.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER_BYTES)
 
     def _blocked(self) -> bool:
         f = self.faults
