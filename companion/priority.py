@@ -11,14 +11,14 @@ makes lateness rarer.
 
 With the kernel's autogroup scheduling (the default on desktop and many server kernels) the
 CPU is first shared between sessions, and a process's niceness only counts inside its own
-session. The stub runs in a session of its own (the launcher starts every child that way), so
-it also sets its session's niceness (``/proc/self/autogroup``); a process that does not lead
+session. The stub and each agent run in a session of their own (the launcher starts every child
+that way, systemd every service), so they also set their session's niceness (``/proc/self/autogroup``); a process that does not lead
 its own session leaves that alone, as it would change its whole terminal's share.
 
-Agents keep ordinary priority: they are as many as the vehicles, and each is already its own
-session with an equal share. What an agent may always do is give its helpers less:
-:func:`yield_priority` raises the niceness of the calling thread only (the flight recorder's
-writer), so the control path wins within its own process.
+Agents come next (``AGENT_NICE``): their control path must not wait behind ordinary work
+either, but behind the stub they all depend on. Within its own process an agent also gives its
+helpers less: :func:`yield_priority` raises the niceness of the calling thread only (the flight
+recorder's writer), so the control loop wins there too.
 
 A process already at or below the asked value (systemd's ``Nice=``, a caller's choice) is left
 alone.
@@ -29,9 +29,10 @@ from __future__ import annotations
 import os
 from typing import Callable
 
-__all__ = ["HELPER_NICE_STEP", "STUB_NICE", "take_priority", "yield_priority"]
+__all__ = ["AGENT_NICE", "HELPER_NICE_STEP", "STUB_NICE", "take_priority", "yield_priority"]
 
 STUB_NICE = -10        # the stub's clock comes before ordinary work (builds, tests, other jobs)
+AGENT_NICE = -5        # agents come before ordinary work, after the stub they all wait on
 HELPER_NICE_STEP = 5   # a helper thread runs this much nicer than the thread that started it
 
 ENV_DISABLE = "COMPANION_NO_PRIORITY"   # "1": never touch niceness (profiling, fairness tests)

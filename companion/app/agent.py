@@ -544,7 +544,9 @@ class Agent:
             # The loop is back after a stall the watchdog caught (it zeroed the velocity). A short
             # one (a scheduling hiccup) is survivable: resume. A long one means the loop cannot be
             # trusted: land.
-            stall = self.stats.last_dt_s
+            # Judged on the watchdog's awake clock: time the whole process was not scheduled
+            # is the machine's lateness, not a loop that cannot be trusted.
+            stall = min(self.stats.last_dt_s, self.watchdog.stall_awake_s)
             if stall < self.cfg.failsafe.stall_resume_s:
                 self.say(f"control loop stalled {stall:.2f} s (watchdog sent zero velocity): resuming",
                          logging.WARNING)

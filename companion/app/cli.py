@@ -49,5 +49,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     _setup_logging(args.log_level)
     from companion.app.main import run_agent
+    from companion.priority import AGENT_NICE, take_priority
+
+    # Before MAVSDK, Zenoh or the watchdog start their threads: they inherit it.
+    take_priority(AGENT_NICE, "agent", logging.getLogger("companion.app").info)
 
     return asyncio.run(run_agent(cfg, scenario))

@@ -48,6 +48,10 @@ class LoopWatchdog:
         self._awake_beat = 0.0
         self._seen_beat: float | None = None
         self._prev_check: float | None = None
+        # How long the last stall lasted on that clock: the loop's own share of it, which is
+        # what says whether the loop can be trusted again (the rest was the machine's).
+        self.stall_awake_s = 0.0
+        self._stalled_beat: float | None = None
 
     def start(self) -> None:
         self._last_beat = self._clock()
@@ -81,7 +85,13 @@ class LoopWatchdog:
                 continue
             now = self._clock()
             beat = self._last_beat
-            event = self.detector.update(*self._awake_times(now, beat))
+            awake_now, awake_beat = self._awake_times(now, beat)
+            if self.detector.stalled and beat == self._stalled_beat:
+                self.stall_awake_s = awake_now - awake_beat
+            event = self.detector.update(awake_now, awake_beat)
+            if event == "stall":
+                self._stalled_beat = beat
+                self.stall_awake_s = awake_now - awake_beat
             if event is None:
                 continue
             age = now - beat
