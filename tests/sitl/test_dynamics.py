@@ -55,3 +55,16 @@ def test_bad_specs_and_commands_are_refused():
     d = make_dynamics(DynamicsSpec(), (0, 0, 0))
     with pytest.raises(ValueError, match="finite"):
         d.step(0.01, (math.nan, 0, 0))
+
+
+def test_sensing_delay_reports_the_state_that_old_and_keeps_the_truth():
+    d = make_dynamics(DynamicsSpec(model="single_integrator", sense_delay_s=0.2), [0.0, 0.0, 0.0])
+    for _ in range(100):                        # 1 s at 1 m/s along x
+        d.step(0.01, [1.0, 0.0, 0.0])
+    assert d.position[0] == pytest.approx(1.0, abs=0.006)   # trapezoidal: half a step at the start
+    assert d.measured_position()[0] == pytest.approx(d.position[0] - 0.2, abs=0.011)
+    assert d.measured_velocity()[0] == pytest.approx(1.0)
+    for _ in range(30):                         # stopped: the report catches up 0.2 s later
+        d.step(0.01, [0.0, 0.0, 0.0])
+    assert d.measured_position()[0] == pytest.approx(d.position[0])
+    assert d.measured_velocity()[0] == pytest.approx(0.0)

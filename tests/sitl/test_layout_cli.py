@@ -69,3 +69,25 @@ def test_vision_vehicles_make_only_those_vision_only():
     gps = [v.params.get("EKF2_GPS_CTRL", 7) for v in lay.vehicles]
     assert ev == [1, 0, 1] and gps == [0, 7, 0]
     assert all(v.params["COM_OF_LOSS_T"] == 0.5 for v in lay.vehicles)
+
+
+def test_delay_and_lag_flags_override_a_scenarios_dynamics():
+    from sitl.cli import _layout, build_parser
+
+    scenario = f"{REPO}/configs/scenarios/paper-test1-flight.yaml"
+    plain = _layout(build_parser().parse_args(["--scenario", scenario]))
+    slow = _layout(build_parser().parse_args(["--scenario", scenario, "--delay-s", "0.3", "--lag-s", "0.2",
+                                              "--sense-delay-s", "0.05"]))
+    assert [v.start for v in slow.vehicles] == [v.start for v in plain.vehicles]
+    for v in slow.vehicles:
+        d = v.dynamics
+        assert (d.model, d.lag_s, d.delay_s, d.sense_delay_s) == ("first_order", 0.2, 0.3, 0.05)
+
+
+def test_vehicles_file_takes_per_vehicle_command_and_sensing_delay(tmp_path):
+    f = tmp_path / "v.yaml"
+    f.write_text("vehicles:\n  - {start: [0, 0], dynamics: {delay_s: 0.3, lag_s: 0.2}}\n"
+                 "  - {start: [1, 0], dynamics: {sense_delay_s: 0.1}}\n")
+    a, b = file_layout(str(f)).vehicles
+    assert (a.dynamics.delay_s, a.dynamics.lag_s, a.dynamics.sense_delay_s) == (0.3, 0.2, 0.0)
+    assert (b.dynamics.delay_s, b.dynamics.sense_delay_s) == (0.0, 0.1)

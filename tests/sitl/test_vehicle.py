@@ -293,3 +293,33 @@ def test_land_descends_where_it_is_not_where_it_last_held():
     while not s.v.on_ground:
         s.run(0.05)
     assert np.hypot(*(s.v.dyn.position[:2] - here[:2])) < 0.2
+
+
+def test_a_command_whose_handler_fails_is_still_acknowledged(monkeypatch):
+    import sitl.vehicle as vehicle
+
+    def broken(self, p, msg, now, is_int):
+        raise RuntimeError("handler bug")
+
+    monkeypatch.setitem(vehicle._COMMANDS, M.MAV_CMD_NAV_LAND, broken)
+    s = Sim()
+    with pytest.raises(RuntimeError):
+        s.cmd(M.MAV_CMD_NAV_LAND)
+    acks = [m for m in s.out if m.get_type() == "COMMAND_ACK" and m.command == M.MAV_CMD_NAV_LAND]
+    assert [a.result for a in acks] == [M.MAV_RESULT_FAILED]
+
+
+def test_a_busy_world_thins_only_the_fast_streams_nobody_asked_for():
+    from sitl.telemetry import TelemetryScheduler
+
+    s = Sim()
+    tel = TelemetryScheduler(0.0)
+    tel.set_interval(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20_000, 0.0)   # a client asked for 50 Hz
+    tel.rate_scale = 4.0
+    s.out.clear()
+    for k in range(1, 201):                                               # 2 s at 100 Hz
+        tel.send_due(s.v, k * 0.01)
+    count = lambda name: sum(1 for m in s.out if m.get_type() == name)
+    assert count("LOCAL_POSITION_NED") >= 95                              # requested: full rate
+    assert count("ATTITUDE") <= 55                                        # default 100 Hz: thinned
+    assert count("HEARTBEAT") >= 2                                        # slow streams: untouched
