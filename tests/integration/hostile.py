@@ -54,6 +54,10 @@ def catalogue_cases(swarm: str, victim: int, impostor: int = 99) -> tuple[list, 
     return states, commands
 
 
+LINKS_UP_WITHIN_S = 15.0       # the injector's links to every endpoint [s]
+SUBSCRIPTIONS_PROPAGATE_S = 1.0
+
+
 @dataclass
 class Injector:
     """Connect to every agent endpoint and publish each case `rounds` times."""
@@ -76,10 +80,16 @@ class Injector:
         cfg.insert_json5("scouting/gossip/enabled", "false")
         session = zenoh.open(cfg)
         try:
-            time.sleep(0.5)  # let the links come up and the subscriptions propagate
+            # Every link up first (on a busy machine that takes longer than on an idle one),
+            # then a moment for the subscriptions to propagate over them.
+            deadline = time.monotonic() + LINKS_UP_WITHIN_S
+            while len(list(session.info.peers_zid())) < len(self.endpoints) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(SUBSCRIPTIONS_PROPAGATE_S)
+            block = zenoh.CongestionControl.BLOCK   # a hostile message dropped on the way proves nothing
             for _ in range(self.rounds):
                 for reason, key, payload in self.cases:
-                    session.put(key, payload)
+                    session.put(key, payload, congestion_control=block)
                     self.sent[reason] = self.sent.get(reason, 0) + 1
                 time.sleep(self.period_s)
             time.sleep(0.3)

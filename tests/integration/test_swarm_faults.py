@@ -34,6 +34,8 @@ REST_MPS = 0.05             # "at rest": horizontal speed below this [m/s]
 MOVING_MPS = 0.3            # the frozen vehicle must have been moving before (else vacuous)
 HOLD_WITHIN_S = 1.2         # a vehicle whose pose went stale is held within this [s]
 LAND_AFTER_S = (2.0, 6.0)   # ...and starts landing this long after its pose stopped [s]
+MIN_SAMPLES = 8             # SITL status samples a window needs to show anything
+SAMPLE_GAP_S = 0.6          # the longest a busy test process may leave between two samples [s]
 
 
 def _speed(v) -> float:
@@ -117,7 +119,9 @@ def test_a_frozen_control_loop_stops_its_vehicle(fault_flight):
     result, marks, frozen, _ = fault_flight
     ctx = failure_context(result)
     assert marks.get("freeze_speed_before", 0.0) >= MOVING_MPS, (marks, ctx)  # else proves nothing
-    assert len(frozen) > 20, frozen
+    # The sampler runs in the test process, which a busy machine slows as much as anything
+    # else: ask for samples across the window, not for a sampling rate.
+    assert len(frozen) >= MIN_SAMPLES, frozen
     at_rest = [t for t, s, _ in frozen if s < REST_MPS]
     assert at_rest, frozen
     stopped_after = at_rest[0]
@@ -127,7 +131,8 @@ def test_a_frozen_control_loop_stops_its_vehicle(fault_flight):
     report("frozen-loop", stopped_within_s=stopped_after,
            max_speed_while_held_mps=max(s for _, s in held), land_after_s=land_at)
     assert stopped_after <= FROZEN_STOP_WITHIN_S, frozen[:15]
-    assert len(held) > 20 and all(s < REST_MPS for _, s in held), held  # stays stopped
+    assert len(held) >= MIN_SAMPLES and all(s < REST_MPS for _, s in held), held  # stays stopped
+    assert held[-1][0] >= min(land_at, FREEZE_S - 0.5) - SAMPLE_GAP_S, held     # ...all the way
     log = result.logs["agent-4"].read_text()
     assert "stalled" in log, log[-3000:]
 
