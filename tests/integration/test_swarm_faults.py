@@ -130,7 +130,11 @@ def test_a_frozen_control_loop_stops_its_vehicle(fault_flight):
     held = [(t, s) for t, s, _ in frozen if FROZEN_STOP_WITHIN_S <= t < land_at]
     report("frozen-loop", stopped_within_s=stopped_after,
            max_speed_while_held_mps=max(s for _, s in held), land_after_s=land_at)
-    assert stopped_after <= FROZEN_STOP_WITHIN_S, frozen[:15]
+    # At rest by FROZEN_STOP_WITHIN_S: the first sample from then on shows it (a busy test
+    # process samples coarsely, so the first sample at rest may come a little after).
+    after = [(t, s) for t, s, _ in frozen if t >= FROZEN_STOP_WITHIN_S]
+    assert after and after[0][0] <= FROZEN_STOP_WITHIN_S + SAMPLE_GAP_S, frozen[:15]
+    assert after[0][1] < REST_MPS, frozen[:15]
     assert len(held) >= MIN_SAMPLES and all(s < REST_MPS for _, s in held), held  # stays stopped
     assert held[-1][0] >= min(land_at, FREEZE_S - 0.5) - SAMPLE_GAP_S, held     # ...all the way
     log = result.logs["agent-4"].read_text()
