@@ -20,6 +20,7 @@ from .conftest import (busy_while, failure_context, false_failsafes, load_averag
 
 COMMAND_DELAY_S = 0.3
 LAG_S = 0.2
+MISSION_S = 90.0   # as the thesis test-1 flight: an idle machine locates in well under half of it
 
 
 def _assert_clean_flight(result) -> None:
@@ -50,7 +51,7 @@ def test_default_swarm_locates_with_vehicles_that_answer_late(tmp_path):
     from companion.swarm.launcher import SwarmOptions
 
     result = run_swarm(SwarmOptions(
-        run_dir=tmp_path / "run", timeout_s=120.0,
+        run_dir=tmp_path / "run", timeout_s=MISSION_S,
         sitl_args=["--delay-s", str(COMMAND_DELAY_S), "--lag-s", str(LAG_S)]))
     _measured("default-swarm-delayed-vehicles", result, command_delay_s=COMMAND_DELAY_S, lag_s=LAG_S,
               load_average=load_average())
@@ -65,7 +66,7 @@ def test_default_swarm_locates_on_a_busy_machine(tmp_path, cpu_hogs):
     from companion.swarm.launcher import SwarmOptions
 
     wait_for_load(cpu_hogs)
-    result = run_swarm(SwarmOptions(run_dir=tmp_path / "run", timeout_s=120.0))
+    result = run_swarm(SwarmOptions(run_dir=tmp_path / "run", timeout_s=MISSION_S))
     loaded = busy_while(cpu_hogs)
     _measured("default-swarm-cpu-hogs", result, hogs=len(cpu_hogs), load_average=load_average())
     assert loaded, "a hog ended before the flight did: the load was not there throughout"
