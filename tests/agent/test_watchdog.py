@@ -133,3 +133,19 @@ def test_disarmed_watchdog_stays_quiet():
     time.sleep(0.2)
     wd.stop()
     assert events == []
+
+
+def test_time_the_watchdog_itself_was_not_scheduled_is_not_blamed_on_the_loop():
+    """The awake clock: a check that comes late (the whole process was starved) adds at most
+    a couple of check periods, so a loop that beats right after is not stalled; a loop that
+    stays silent while the watchdog runs is, after the timeout."""
+    wd = LoopWatchdog(0.06, on_stall=lambda a: None)
+    beat = 10.0
+    now, b = wd._awake_times(10.0, beat)
+    assert now - b == 0.0
+    now, b = wd._awake_times(12.0, beat)            # 2 s with nobody scheduled
+    assert now - b <= wd._credit_cap_s < 0.06
+    assert wd.detector.update(now, b) is None
+    for k in range(1, 8):                           # then the watchdog runs on time, the loop does not
+        now, b = wd._awake_times(12.0 + 0.01 * k, beat)
+    assert wd.detector.update(now, b) == "stall"
