@@ -22,6 +22,8 @@ Example (a virtual drone against the SITL stub)::
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import os
 import re
@@ -70,6 +72,9 @@ class MeshSettings:
     gossip_scouting: bool = False
     ttl_s: float = 1.0          # a neighbour's state older than this is dropped
     lease_s: float = 3.0        # Zenoh link lease: how long a dead peer's liveliness lingers
+    # A neighbour whose position sample is older than this (on our clock) is left out of the
+    # control law and counted: its prediction to now would be a guess. At most ttl_s.
+    neighbour_max_age_s: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -339,6 +344,12 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
         ttl_s=mesh_r.number("ttl_s", 1.0, positive=True, hi=60.0),
         lease_s=mesh_r.number("lease_s", 3.0, positive=True, hi=60.0),
     )
+    ttl = mesh.ttl_s
+    max_age = mesh_r.number("neighbour_max_age_s", min(MeshSettings.neighbour_max_age_s, ttl), positive=True, hi=60.0)
+    if max_age > ttl:
+        raise mesh_r.fail("neighbour_max_age_s", f"must not exceed mesh.ttl_s ({ttl:g} s): states older than "
+                                                 "the TTL are gone before this age is reached")
+    mesh = dataclasses.replace(mesh, neighbour_max_age_s=max_age)
     if not (mesh.listen or mesh.connect or mesh.multicast_scouting):
         raise mesh_r.fail("listen", "give listen and/or connect endpoints (or multicast_scouting: true), "
                                     "else this drone cannot meet its peers")

@@ -2,11 +2,14 @@
 
 Tasks (all created and cancelled by :meth:`Agent.run`):
 
-- ``control``: the fixed-rate loop (``rate_hz``, deadline accounting). Every tick, in every
-  phase: beat the watchdog, send systemd WATCHDOG=1, drain swarm commands, read pose and
-  telemetry, run the failsafe supervisor; while flying offboard: sense (J at own position,
-  obstacles within kappa), call the control core's ``AgentController`` (the same code the
-  simulator runs), send the velocity, publish own state, write the flight record.
+- ``control``: the event-driven loop (companion.app.scheduler): a tick runs as soon as the
+  pose source signals a new pose, never faster than ``rate_hz`` (a ceiling), and at a deadline
+  without one, on the last pose. Every tick, in every phase: beat the watchdog, send systemd
+  WATCHDOG=1, drain swarm commands, read pose and neighbours (aged on our clock, predicted to
+  the tick, too-old ones left out and counted); while flying offboard: run the failsafe
+  supervisor, sense (J at own position, obstacles within kappa), call the control core's
+  ``AgentController`` (the same code the simulator runs), send the velocity, write the flight
+  record; then publish own state.
 - ``mission``: the sequence connect -> position -> start barrier -> wait for ``start`` ->
   arm -> take off -> zero setpoint -> offboard -> (fly) -> land -> disarm. It changes
   ``phase``; the control task reads it.
@@ -27,14 +30,24 @@ import logging
 import os
 import signal
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from companion.app.failsafe import Action, BarrierVerdict, FailsafeSupervisor, StartBarrier, TickInputs
-from companion.app.ports import MeshPort, OwnState, PoseSource
+from companion.app.failsafe import Action, BarrierVerdict, Decision, FailsafeSupervisor, StartBarrier, TickInputs
+from companion.app.neighbours import (
+    BAD_SLOT,
+    DUPLICATE_SLOT,
+    MAX_HORIZON_S,
+    NOT_MEMBER,
+    AgeWindow,
+    fresh_and_predicted,
+)
+from companion.app.ports import MeshPort, OwnState, Peer, PoseSample, PoseSource
 from companion.app.records import FlightRecorder
+from companion.app.scheduler import DEADLINE, PoseWakeup, TickPlan, TickScheduler, deadline_for, next_tick
 from companion.app.sdnotify import SystemdNotifier
 from companion.app.watchdog import LoopWatchdog
 from companion.config import DroneConfig
@@ -68,9 +81,63 @@ class MissionEnd(Exception):
 @dataclass
 class LoopStats:
     ticks: int = 0
-    overruns: int = 0           # ticks that started more than one period late
+    overruns: int = 0           # ticks that started more than one period after they were due
+    deadline_ticks: int = 0     # ticks that ran at the deadline, without a new pose
     max_compute_s: float = 0.0
-    last_dt_s: float = 0.0
+    last_dt_s: float = 0.0      # interval since the previous tick [s]
+    last_late_s: float = 0.0    # how long after it was due the last tick started [s]
+
+
+@dataclass
+class TickView:
+    """What one tick knows, read once at its start (the sense phase)."""
+
+    now: float                       # tick start [s, monotonic]
+    plan: TickPlan | None            # why it ran and how late
+    pose: PoseSample | None
+    pose_age_s: float | None         # since the pose was captured [s]
+    peers: list[Peer]                # usable by the law: fresh, predicted to ``now``
+    dropped: Counter                 # neighbours left out this tick, by reason
+
+
+@dataclass
+class TickResult:
+    """What one offboard tick did (the act phase)."""
+
+    decision: Decision
+    cmd: Any = None                                   # the controller's output (None: it did not run)
+    v_cmd: np.ndarray = field(default_factory=lambda: np.zeros(2))  # commanded [m/s, world]
+    setpoint_t: float | None = None                   # when MAVSDK took the setpoint [s, monotonic]
+
+
+class StatusWindow:
+    """What the status line summarises since the last one: pose and neighbour ages, ticks
+    without a new pose, neighbours left out by reason."""
+
+    def __init__(self) -> None:
+        self.pose_age = AgeWindow()
+        self.neighbour_age = AgeWindow()
+        self.dropped: Counter = Counter()
+        self.deadline_ticks = 0
+
+    def add(self, view: TickView, result: TickResult | None) -> None:
+        self.pose_age.add(view.pose_age_s)
+        self.neighbour_age.extend(p.age_s for p in view.peers)
+        self.dropped.update(view.dropped)
+        if view.plan is not None and view.plan.trigger == DEADLINE:
+            self.deadline_ticks += 1
+
+
+def _p50_max_ms(summary: tuple[float, float] | None) -> str:
+    return "n/a" if summary is None else f"p50 {summary[0] * 1e3:.1f} / max {summary[1] * 1e3:.1f} ms"
+
+
+def _finite2(v) -> np.ndarray | None:
+    """A (2,) finite vector, or None: what the mesh may carry as an optional field."""
+    if v is None:
+        return None
+    a = np.asarray(v, dtype=float).reshape(-1)[:2]
+    return a if a.shape == (2,) and np.all(np.isfinite(a)) else None
 
 
 @dataclass
@@ -163,6 +230,9 @@ class Agent:
         self._status_ticks = 0
         self.loop_hz: float | None = None
         self._dt_avg: float | None = None
+        self.scheduler = TickScheduler(period, deadline_for(period, self.cfg.failsafe.watchdog_periods * period))
+        self.wakeup = PoseWakeup()
+        self._window = StatusWindow()
 
     # ------------------------------------------------------------------ journal
 
@@ -180,6 +250,10 @@ class Agent:
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
         self._install_signals(loop)
+        self.wakeup.attach(loop)
+        listen = getattr(self.pose, "listen", None)
+        if listen is not None:   # a source without it is read at the deadline
+            listen(self.wakeup.notify)
         try:
             self.mesh.open()
             self.pose.open()
@@ -432,49 +506,66 @@ class Agent:
             await asyncio.sleep(self._wd_interval)
 
     # ------------------------------------------------------------------ control loop
+    #
+    # One tick, in named phases: wait (on a pose, under the rate ceiling, or at the deadline),
+    # keep alive (watchdogs), commands, sense (pose, neighbours aged and predicted), and while
+    # offboard: supervise (failsafes), act (the law and the setpoint), record (a row built from
+    # what the tick saw and did, after the decisions); then publish our state.
 
     async def _control_loop(self) -> None:
-        period = self.cfg.period_s
-        next_t = time.monotonic()
-        prev = next_t
         while True:
-            now = time.monotonic()
-            if now < next_t:
-                await asyncio.sleep(next_t - now)
-                now = time.monotonic()
-            if now - next_t > period:
-                # Missed at least one whole deadline: count it, and do not try to catch up.
-                self.stats.overruns += 1
-                next_t = now
-            next_t += period
-            self.stats.last_dt_s = now - prev
-            prev = now
-            if self.stats.ticks:   # published rate: 1 / (moving average of the tick interval)
-                self._dt_avg = self.stats.last_dt_s if self._dt_avg is None else 0.9 * self._dt_avg + 0.1 * self.stats.last_dt_s
-                self.loop_hz = 1.0 / self._dt_avg if self._dt_avg > 0 else None
-            self.watchdog.beat()
-            if self._wd_interval is not None and now - self._wd_last >= self._wd_interval:
-                self.notifier.watchdog()
-                self._wd_last = now
-            self._tick(now)
+            now, _ = await next_tick(self.scheduler, self.wakeup)
+            plan = self.scheduler.start(now, self.wakeup.take())
+            self._account_start(now, plan)
+            self._keep_alive(now)
+            self._tick(now, plan)
             compute = time.monotonic() - now
             self.stats.ticks += 1
             self.stats.max_compute_s = max(self.stats.max_compute_s, compute)
             if now - self._status_t >= STATUS_PERIOD_S:
                 self._status(now)
 
+    def _account_start(self, now: float, plan: TickPlan) -> None:
+        """Deadline accounting and the published rate, at a tick's start."""
+        if plan.late_s > self.cfg.period_s:
+            # Started more than a period after it was due (the loop was starved): count it, and
+            # do not try to catch up (the scheduler never bursts).
+            self.stats.overruns += 1
+        if plan.trigger == DEADLINE and self.stats.ticks:
+            self.stats.deadline_ticks += 1
+        self.stats.last_dt_s = plan.interval_s
+        self.stats.last_late_s = plan.late_s
+        if self.stats.ticks:   # published rate: 1 / (moving average of the tick interval)
+            dt = plan.interval_s
+            self._dt_avg = dt if self._dt_avg is None else 0.9 * self._dt_avg + 0.1 * dt
+            self.loop_hz = 1.0 / self._dt_avg if self._dt_avg > 0 else None
+
+    def _keep_alive(self, now: float) -> None:
+        self.watchdog.beat()
+        if self._wd_interval is not None and now - self._wd_last >= self._wd_interval:
+            self.notifier.watchdog()
+            self._wd_last = now
+
     def _status(self, now: float) -> None:
         """Every STATUS_PERIOD_S: one journal line and systemd's STATUS (loop health at a glance)."""
         dt = now - self._status_t
         rate = (self.stats.ticks - self._status_ticks) / dt if dt > 0 else 0.0
-        text = (f"{self.phase.value}: loop {rate:.1f} Hz (target {self.cfg.rate_hz:g}), "
-                f"{self.stats.overruns} overruns, max tick {self.stats.max_compute_s * 1e3:.1f} ms, "
-                f"{len(self.mesh.peers()) if self.phase is not Phase.CONNECTING else 0} neighbours")
+        w = self._window
+        text = (f"{self.phase.value}: loop {rate:.1f} Hz (ceiling {self.cfg.rate_hz:g}), "
+                f"{self.stats.overruns} overruns, {w.deadline_ticks} ticks without a new pose, "
+                f"max tick {self.stats.max_compute_s * 1e3:.1f} ms, "
+                f"{len(self.mesh.peers(now)) if self.phase is not Phase.CONNECTING else 0} neighbours")
+        text += f"; pose age {_p50_max_ms(w.pose_age.summary())}"
+        if w.neighbour_age.summary() is not None:
+            text += f", neighbour age {_p50_max_ms(w.neighbour_age.summary())}"
+        if w.dropped:
+            text += ", neighbours left out: " + ", ".join(f"{k} {v}" for k, v in sorted(w.dropped.items()))
         if self.phase is Phase.OFFBOARD:
             log.info("%s", text)
         self.notifier.status(text)
         self._status_t, self._status_ticks = now, self.stats.ticks
         self.stats.max_compute_s = 0.0
+        self._window = StatusWindow()
 
     def _drain_commands(self) -> None:
         for cmd in self.mesh.poll_commands():
@@ -493,34 +584,53 @@ class Agent:
                 self.land_requested = "swarm command land"
                 self._request_end("land command")
 
-    def _tick(self, now: float) -> None:
+    def _tick(self, now: float, plan: TickPlan | None = None) -> None:
         if self._inject_crash:
             raise RuntimeError("fault injection: exception in the control task")
         self._drain_commands()
-        f = self.flight
-        tel = f.telemetry
-        pose = self.pose.latest()
-        peers = self.mesh.peers() if self.phase is not Phase.CONNECTING else []
-        peers = self._usable_peers(peers)
-        cmd = self._control(now, pose, peers) if self.phase is Phase.OFFBOARD else None
-        if pose is not None:
+        view = self._sense(now, plan)
+        result = self._offboard_step(view) if self.phase is Phase.OFFBOARD else None
+        if view.pose is not None:
             # After the step: the J / J_q we share belong to the position we share.
-            self._publish(pose, cmd)
+            self._publish(view, result)
+        self._window.add(view, result)
 
-    def _usable_peers(self, peers) -> list:
+    # ---- sense
+
+    def _sense(self, now: float, plan: TickPlan | None) -> TickView:
+        """What this tick knows, read once: own pose and its age, neighbours usable by the law."""
+        pose = self.pose.latest()
+        dropped: Counter = Counter()
+        peers: list[Peer] = []
+        if self.phase is not Phase.CONNECTING:
+            peers = self._usable_peers(self.mesh.peers(now), dropped)
+            peers = fresh_and_predicted(peers, self.cfg.mesh.neighbour_max_age_s, MAX_HORIZON_S, dropped)
+        set_count = getattr(self.mesh, "set_neighbour_count", None)
+        if set_count is not None:
+            set_count(len(peers))
+        return TickView(now=now, plan=plan, pose=pose,
+                        pose_age_s=pose.age_s(now) if pose is not None else None,
+                        peers=peers, dropped=dropped)
+
+    def _usable_peers(self, peers, dropped: Counter | None = None) -> list:
         """Neighbours the control law may use: members of this swarm, a slot of the formation
         other than ours, one per slot (the freshest). Anything else is dropped with one warning
-        per offender: a misconfigured drone must not make every controller raise."""
+        per offender (a misconfigured drone must not make every controller raise) and counted
+        under its reason in ``dropped``."""
         by_slot: dict[int, Any] = {}
+        dropped = Counter() if dropped is None else dropped
         for p in peers:
             problem = None
             if p.agent_id not in self.cfg.members:
                 problem = f"agent {p.agent_id} is not in swarm.members {list(self.cfg.members)}"
+                dropped[NOT_MEMBER] += 1
             elif not 0 <= p.slot < self.scenario.agents.count or p.slot == self.cfg.slot:
                 problem = f"agent {p.agent_id} claims slot {p.slot} (ours is {self.cfg.slot}, formation 0..{self.scenario.agents.count - 1})"
+                dropped[BAD_SLOT] += 1
             elif p.slot in by_slot and by_slot[p.slot].agent_id != p.agent_id:
                 other = by_slot[p.slot]
                 problem = f"agents {other.agent_id} and {p.agent_id} both claim slot {p.slot}"
+                dropped[DUPLICATE_SLOT] += 1
                 if p.age_s < other.age_s:
                     by_slot[p.slot] = p
             else:
@@ -530,12 +640,21 @@ class Agent:
                 self.say(f"ignoring a neighbour: {problem}", logging.WARNING)
         return [by_slot[k] for k in sorted(by_slot)]
 
-    def _control(self, now: float, pose, peers):
-        """One offboard tick: failsafes, sensing, control law, setpoint, record. Returns the
-        controller's command (None when it did not run)."""
+    # ---- offboard: supervise, act, record
+
+    def _offboard_step(self, view: TickView) -> TickResult:
+        """One offboard tick: failsafes, then the law and the setpoint, then the record row."""
+        self._check_stall()
+        decision = self._supervise(view)
+        result = self._act(view, decision)
+        self.last_command_v = result.v_cmd
+        if self.recorder is not None:
+            self.recorder.record(self._record_row(view, result))
+        return result
+
+    def _check_stall(self) -> None:
+        """After the watchdog caught a stalled loop: resume after a short stall, land after a long one."""
         f = self.flight
-        tel = f.telemetry
-        cmd = None
         if self.watchdog.detector.escalated:
             # The watchdog landed the vehicle from its thread while we were stuck: that LAND is ours.
             self.supervisor.offboard.released()
@@ -553,10 +672,15 @@ class Agent:
                 self.say(f"control loop stalled {stall:.2f} s (over {self.cfg.failsafe.stall_resume_s:.1f} s): landing",
                          logging.ERROR)
                 self._stall_land = True
+
+    def _supervise(self, view: TickView) -> Decision:
+        """The failsafe supervisor's verdict for this tick (announced when it changes)."""
+        tel = self.flight.telemetry
+        pose = view.pose
         decision = self.supervisor.step(TickInputs(
-            now=now, last_pose_t=pose.t_rx if pose is not None else None,
+            now=view.now, last_pose_t=pose.captured_at if pose is not None else None,
             last_telemetry_t=tel.last_rx_t, connected=tel.connected, flight_mode=tel.flight_mode,
-            neighbour_count=len(peers), expects_peers=len(self.cfg.members) > 1,
+            neighbour_count=len(view.peers), expects_peers=len(self.cfg.members) > 1,
             stop_requested=self.stop_requested, land_requested=self.land_requested is not None,
             watchdog_tripped=self._stall_land,
         ))
@@ -564,10 +688,12 @@ class Agent:
             self.say(f"failsafe: {decision.action.name}" + (f" ({'; '.join(decision.reasons)})" if decision.reasons else ""),
                      logging.WARNING if decision.action is not Action.FLY else logging.INFO)
             self.last_action = decision.action
-        t = now - (self.mission_t0 or now)
-        row: dict[str, Any] = {"t": t, "agent": self.cfg.agent_id, "phase": self.phase.value,
-                               "action": decision.action.name, "reasons": list(decision.reasons)}
-        v_cmd = np.zeros(2)
+        return decision
+
+    def _act(self, view: TickView, decision: Decision) -> TickResult:
+        """Do what the decision says: stop commanding, hold, land, or fly the law's velocity."""
+        f = self.flight
+        result = TickResult(decision=decision)
         if decision.action is Action.STOP:
             f.stop_commanding()
             self.phase = Phase.RELEASED
@@ -578,23 +704,46 @@ class Agent:
                 self._request_end(self.land_requested or "land requested")
             else:
                 self._request_end("failsafe: " + "; ".join(decision.reasons))
-        elif pose is None:
+        elif view.pose is None:
             f.hold_velocity()
         else:
-            p2 = pose.position[:2]
-            J = self.sensing.J(p2)
-            obs_pos, obs_ids = self.sensing.obstacles_near(p2, self.pose.obstacles())
-            nb = self._NeighbourObs(
-                positions=np.asarray([p.position for p in peers], dtype=float).reshape(-1, 2),
-                signal=np.asarray([p.signal for p in peers], dtype=float),
-                slots=np.asarray([p.slot for p in peers], dtype=int),
-            )
-            cmd = self.controller.step(t, p2, J, nb, obs_pos, obs_ids)
+            result.cmd = self._run_law(view)
             if decision.action is Action.FLY:
-                v_cmd = np.asarray(cmd.velocity, dtype=float)
-                f.set_velocity_world(v_cmd)
+                result.v_cmd = np.asarray(result.cmd.velocity, dtype=float)
+                if f.set_velocity_world(result.v_cmd):
+                    result.setpoint_t = time.monotonic()   # MAVSDK has it: pose -> setpoint ends here
             else:
                 f.hold_velocity()
+            self._journal_events(view.pose.position[:2], view.peers)
+        return result
+
+    def _run_law(self, view: TickView):
+        """The control core on this tick's pose and neighbours: the agent's one call of
+        ``AgentController.step`` (the same code the simulator runs). ``view`` carries what a
+        delay-aware law needs besides: the pose's age, each neighbour's age, velocity,
+        commanded velocity and prediction (companion.app.ports.Peer)."""
+        p2 = view.pose.position[:2]
+        J = self.sensing.J(p2)
+        obs_pos, obs_ids = self.sensing.obstacles_near(p2, self.pose.obstacles())
+        peers = view.peers
+        nb = self._NeighbourObs(
+            positions=np.asarray([p.position for p in peers], dtype=float).reshape(-1, 2),
+            signal=np.asarray([p.signal for p in peers], dtype=float),
+            slots=np.asarray([p.slot for p in peers], dtype=int),
+        )
+        return self.controller.step(self._mission_time(view.now), p2, J, nb, obs_pos, obs_ids)
+
+    def _mission_time(self, now: float) -> float:
+        return now - (self.mission_t0 or now)
+
+    def _record_row(self, view: TickView, result: TickResult) -> dict[str, Any]:
+        """The flight record row of one offboard tick, from what it saw and did (no decisions here)."""
+        tel = self.flight.telemetry
+        pose, cmd, decision = view.pose, result.cmd, result.decision
+        row: dict[str, Any] = {"t": self._mission_time(view.now), "agent": self.cfg.agent_id,
+                               "phase": self.phase.value, "action": decision.action.name,
+                               "reasons": list(decision.reasons)}
+        if cmd is not None:
             row.update({
                 "J": cmd.J, "J_q": cmd.J_q, "gradient": list(np.asarray(cmd.gradient, dtype=float)),
                 "gradient_valid": bool(cmd.gradient_valid), "avoiding": bool(cmd.avoiding),
@@ -602,27 +751,39 @@ class Agent:
                               for i, m, a in cmd.modes],
                 "terms": {k: list(np.asarray(v, dtype=float)) for k, v in cmd.terms.items()},
             })
-            self._journal_events(p2, peers)
-        self.last_command_v = v_cmd
-        if self.recorder is not None:
-            row.update({
-                "position": list(pose.position) if pose is not None else None,
-                "v_cmd": list(v_cmd),
-                "v_meas": list(tel.velocity) if tel.velocity is not None else None,
-                "neighbours": len(peers),
-                "neighbour_age_s": max((p.age_s for p in peers), default=0.0),
-                "pose_age_s": (now - pose.t_rx) if pose is not None else None,
-                "loop_dt_s": self.stats.last_dt_s, "compute_s": time.monotonic() - now,
-                "overruns": self.stats.overruns,
-            })
-            self.recorder.record(row)
-        return cmd
+        ages = [p.age_s for p in view.peers]
+        plan = view.plan
+        row.update({
+            "position": list(pose.position) if pose is not None else None,
+            "v_cmd": list(result.v_cmd),
+            "v_meas": list(tel.velocity) if tel.velocity is not None else None,
+            "neighbours": len(view.peers),
+            "neighbour_age_s": max(ages, default=0.0),
+            "neighbour_ages_s": ages,
+            "neighbour_horizon_s": max((p.horizon_s for p in view.peers), default=0.0),
+            "neighbours_dropped": dict(view.dropped),
+            "pose_age_s": view.pose_age_s,
+            "pose_to_setpoint_s": (result.setpoint_t - pose.t_rx
+                                   if result.setpoint_t is not None and pose is not None else None),
+            "trigger": plan.trigger if plan is not None else None,
+            "late_s": plan.late_s if plan is not None else None,
+            "loop_dt_s": self.stats.last_dt_s, "compute_s": time.monotonic() - view.now,
+            "overruns": self.stats.overruns, "deadline_ticks": self.stats.deadline_ticks,
+        })
+        return row
 
-    def _publish(self, pose, cmd) -> None:
-        """Own state on the mesh: position, measured velocity, and J at that position (with the
-        controller's J_q / shared signal when it ran on this very pose this tick)."""
+    # ---- publish
+
+    def _publish(self, view: TickView, result: TickResult | None) -> None:
+        """Own state on the mesh: position (with when it was captured), measured velocity, J at
+        that position (with the controller's J_q / shared signal when it ran on this very pose
+        this tick), and while commanding, the commanded velocity (and the law's own prediction
+        of where we will be, when it makes one)."""
+        pose = view.pose
+        cmd = result.cmd if result is not None else None
         J = cmd.J if cmd is not None else self.sensing.J(pose.position[:2])
         vel = self.flight.telemetry.velocity
+        predicted = getattr(cmd, "predicted_position", None) if cmd is not None else None
         self.mesh.publish(OwnState(
             agent_id=self.cfg.agent_id, slot=self.cfg.slot, position=np.asarray(pose.position, dtype=float),
             velocity=np.asarray(vel if vel is not None else np.zeros(3), dtype=float),
@@ -631,6 +792,9 @@ class Agent:
             avoiding=bool(cmd.avoiding) if cmd is not None else False,
             phase="holding" if self.phase is Phase.OFFBOARD and self.last_action is Action.HOLD else self.phase.value,
             loop_hz=self.loop_hz,
+            t_sample=pose.captured_at,
+            v_cmd=result.v_cmd if result is not None else None,
+            predicted=_finite2(predicted),
         ))
 
     def _journal_events(self, p2: np.ndarray, peers) -> None:

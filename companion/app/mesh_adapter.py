@@ -1,4 +1,4 @@
-"""The agent's view of H4's Zenoh mesh (companion.mesh.Mesh) through the MeshPort interface."""
+"""The agent's view of the Zenoh mesh (companion.mesh.Mesh) through the MeshPort interface."""
 
 from __future__ import annotations
 
@@ -41,24 +41,32 @@ class ZenohMeshPort:
         from companion.mesh import StateMessage
 
         self._seq += 1
+        v_cmd = None if s.v_cmd is None else tuple(float(v) for v in np.asarray(s.v_cmd, dtype=float)[:2])
+        predicted = None if s.predicted is None else tuple(float(v) for v in np.asarray(s.predicted, dtype=float)[:2])
         self._mesh.publish_state(StateMessage(
             agent_id=s.agent_id, seq=self._seq, boot=self._boot,
             position=tuple(float(v) for v in s.position[:3]), velocity=tuple(float(v) for v in s.velocity[:3]),
             J=float(s.J), J_q=float(s.J_q), shared_signal=float(s.shared_signal), slot=int(s.slot),
             avoiding=bool(s.avoiding), phase=s.phase, loop_hz=s.loop_hz if s.loop_hz is not None else self._rate_hz, neighbours=self.neighbour_count,
             last_command=self._last_command,
+            t_sample=s.t_sample, v_cmd=v_cmd, predicted=predicted,
+            # last, just before it goes out: receivers learn our clock from it (companion.mesh.clock)
+            t_send=time.monotonic(),
         ))
 
-    def peers(self) -> list[Peer]:
-        now = time.monotonic()
-        out = [Peer(agent_id=p.agent_id, slot=int(p.state.slot), position=np.asarray(p.state.position[:2], dtype=float),
-                    signal=float(p.state.shared_signal), age_s=p.age_s(now), phase=p.state.phase)
-               for p in self._mesh.neighbours(now)]
+    def peers(self, now: float | None = None) -> list[Peer]:
+        """Fresh peers; ``age_s`` is the age of each one's position sample on our clock at ``now``."""
+        now = time.monotonic() if now is None else now
+        out = [_peer(p, now) for p in self._mesh.neighbours(now)]
         self.neighbour_count = len(out)
         return out
 
     def alive(self) -> set[int]:
         return self._mesh.alive()
+
+    def set_neighbour_count(self, n: int) -> None:
+        """How many neighbours the law used (what our state's ``nb`` says)."""
+        self.neighbour_count = n
 
     def poll_commands(self) -> list[str]:
         """Commands since the last poll; the id of the last one is acknowledged in our state."""
@@ -66,3 +74,15 @@ class ZenohMeshPort:
         if cmds:
             self._last_command = cmds[-1].command_id
         return [c.kind for c in cmds]
+
+
+def _vec2(v) -> np.ndarray | None:
+    return None if v is None else np.asarray(v[:2], dtype=float)
+
+
+def _peer(p, now: float) -> Peer:
+    st = p.state
+    return Peer(agent_id=p.agent_id, slot=int(st.slot), position=np.asarray(st.position[:2], dtype=float),
+                signal=float(st.shared_signal), age_s=p.sample_age_s(now), phase=st.phase,
+                velocity=_vec2(st.velocity), v_cmd=_vec2(st.v_cmd), predicted=_vec2(st.predicted),
+                rx_age_s=p.age_s(now))

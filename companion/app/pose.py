@@ -23,10 +23,26 @@ log = logging.getLogger("companion.pose")
 
 MOCAP_OBSTACLE_ID_BASE = 1000  # obstacle ids of mocap bodies: 1000 + index in the config list
 VISION_PERIOD_S = 0.02         # forward at most 50 Hz to EKF2 (Motive streams 120-240 Hz)
+MAX_MOTIVE_LATENCY_S = 1.0     # a latency field beyond this is a server clock glitch, not a latency
+
+
+def mocap_capture_time(received_at: float, motive_latency_s: float | None) -> float:
+    """When the cameras saw the frame, on our clock [s]: our receive time minus Motive's own
+    camera mid-exposure -> transmit latency. The network leg is not in it (on the lab's wired LAN
+    it is small next to Motive's processing); an unknown or absurd latency gives the receive time."""
+    if motive_latency_s is None or not (0.0 <= motive_latency_s <= MAX_MOTIVE_LATENCY_S):
+        return received_at
+    return received_at - motive_latency_s
 
 
 class AutopilotPose:
-    """Position from the flight edge's telemetry (``flight.telemetry.position``, world [m])."""
+    """Position from the flight edge's telemetry (``flight.telemetry``, world [m]).
+
+    Capture time: MAVSDK hands the position over without LOCAL_POSITION_NED's time_boot_ms, so
+    the capture time is the receive time on MAVSDK's callback thread (the first moment this
+    process sees it); on a loopback or serial link to the autopilot that is within the link's
+    transit of the estimate.
+    """
 
     def __init__(self, flight) -> None:
         self._flight = flight
@@ -37,11 +53,20 @@ class AutopilotPose:
     def close(self) -> None:
         pass
 
+    def listen(self, callback) -> None:
+        """``callback()`` after each new position, from MAVSDK's thread (see PoseSource)."""
+        self._flight.on_position = callback
+
     def latest(self) -> PoseSample | None:
         tel = self._flight.telemetry
+        sample = getattr(tel, "position_sample", None)
+        if sample is not None:
+            p, v, t_rx = sample
+            return PoseSample(np.asarray(p, dtype=float).copy(), t_rx, t_capture=t_rx,
+                              velocity=None if v is None else np.asarray(v, dtype=float).copy())
         if tel.position is None or tel.position_t is None:
             return None
-        return PoseSample(np.asarray(tel.position, dtype=float).copy(), tel.position_t)
+        return PoseSample(np.asarray(tel.position, dtype=float).copy(), tel.position_t, t_capture=tel.position_t)
 
     def obstacles(self) -> list[tuple[int, np.ndarray]]:
         return []
@@ -57,7 +82,9 @@ class MocapPose:
     the agent's control loop (as the MAVSDK plugin call is thread-safe: companion.flight.mavsdk_link).
 
     - :meth:`latest`: the last frame in which this drone's body was ``tracking_valid`` (an occluded
-      body's pose ages, so the stale-pose failsafe acts), ``t_rx`` its receive time [s, monotonic].
+      body's pose ages, so the stale-pose failsafe acts), ``t_rx`` its receive time [s, monotonic],
+      ``t_capture`` the receive time minus Motive's own latency (:func:`mocap_capture_time`).
+    - :meth:`listen`: the agent's wake-up, called on the NatNet thread for each tracked frame.
     - :meth:`obstacles`: (1000 + index in ``sensing.obstacles_from_mocap``, (2,) world [m]) for each
       named body tracked within the last ``failsafe.pose_stale_hold_s``: the age after which the
       agent no longer trusts its own pose is the age after which it no longer trusts an obstacle's.
@@ -83,6 +110,7 @@ class MocapPose:
         self.vision_sent = 0
         self.vision_errors = 0
         self._last_vision_t = -float("inf")
+        self._listener = None
 
     @property
     def stats(self):
@@ -128,13 +156,23 @@ class MocapPose:
             return m.rigid_body_id
         return self.client.body_id(m.rigid_body_name) if m.rigid_body_name else None
 
+    def listen(self, callback) -> None:
+        """``callback()`` after each tracked frame of this drone, from the NatNet thread."""
+        self._listener = callback
+
     def _on_frame(self, poses, now: float) -> None:
-        """In the client's loop, per frame: forward this drone's tracked pose as a vision estimate."""
-        if not self._m.forward_to_autopilot or getattr(self._flight, "_mocap", None) is None:
-            return
+        """In the client's loop, per frame: wake the agent's control step when this drone's body
+        is tracked, and forward that pose as a vision estimate."""
         own = self._own_id()
         body = poses.get(own) if own is not None else None
-        if body is None or not body.tracking_valid or now - self._last_vision_t < VISION_PERIOD_S:
+        if body is None or not body.tracking_valid:
+            return
+        listener = self._listener
+        if listener is not None:
+            listener()   # first: the control step waits on it, the vision forward does not
+        if not self._m.forward_to_autopilot or getattr(self._flight, "_mocap", None) is None:
+            return
+        if now - self._last_vision_t < VISION_PERIOD_S:
             return
         self._last_vision_t = now
         try:
@@ -150,7 +188,8 @@ class MocapPose:
         body = self.client.latest(own) if own is not None else None   # tracked frames only
         if body is None:
             return None
-        return PoseSample(np.array(body.position, dtype=float), body.received_at, body.orientation.as_wxyz())
+        return PoseSample(np.array(body.position, dtype=float), body.received_at, body.orientation.as_wxyz(),
+                          t_capture=mocap_capture_time(body.received_at, body.motive_latency_s))
 
     def obstacles(self) -> list[tuple[int, np.ndarray]]:
         now = time.monotonic()

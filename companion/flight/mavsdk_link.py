@@ -47,11 +47,14 @@ class Telemetry:
     """Latest telemetry, each with its local receive time [s, time.monotonic()].
 
     position / velocity: world frame [m], [m/s] (from LOCAL_POSITION_NED via companion.frames).
+    ``position_sample`` is (position, velocity or None, receive time) replaced as one object, so
+    a reader on another thread never pairs a new position with an old time.
     """
 
     position: np.ndarray | None = None
     velocity: np.ndarray | None = None
     position_t: float | None = None
+    position_sample: tuple[np.ndarray, np.ndarray | None, float] | None = None
     flight_mode: str | None = None
     armed: bool = False
     landed_state: str | None = None     # ON_GROUND, IN_AIR, TAKING_OFF, LANDING, UNKNOWN
@@ -83,6 +86,11 @@ class MavsdkFlight:
         self.gate = SetpointGate(self._send_ned)
         self._yaw_deg = 0.0       # hold the heading we had when offboard began [deg, NED]
         self._vision_sent = 0
+        # Called (from MAVSDK's thread) after each new local position is stored: the pose
+        # source hands it to the agent so the control step runs on the pose at once.
+        self.on_position = None
+        self._pv_handle = None
+        self.position_callback_errors = 0
 
     # ------------------------------------------------------------------ connection, telemetry
 
@@ -136,13 +144,28 @@ class MavsdkFlight:
                 tel.last_rx_t = now
                 apply(value, now)
 
-        def on_pv(pv, now):
-            p = frames.ned_to_world([pv.position.north_m, pv.position.east_m, pv.position.down_m])
-            v = frames.ned_velocity_to_world([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
-            if np.all(np.isfinite(p)):
-                tel.position, tel.position_t = p, now
-            if np.all(np.isfinite(v)):
-                tel.velocity = v
+        def on_pv(pv, _user_data):
+            # On MAVSDK's callback thread, not the event loop: the receive time is taken the moment
+            # the position reaches Python, so a busy loop shows up as pose age instead of hiding
+            # in a queue (the asyncio wrapper would stamp it only when the loop got round to it).
+            now = time.monotonic()
+            try:
+                tel.last_rx_t = now
+                p = frames.ned_to_world([pv.position.north_m, pv.position.east_m, pv.position.down_m])
+                v = frames.ned_velocity_to_world([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
+                v_ok = bool(np.all(np.isfinite(v)))
+                if v_ok:
+                    tel.velocity = v
+                if np.all(np.isfinite(p)):
+                    tel.position_sample = (p, v if v_ok else None, now)
+                    tel.position, tel.position_t = p, now
+                    listener = self.on_position
+                    if listener is not None:
+                        listener()
+            except Exception as e:  # never raise into MAVSDK's thread
+                self.position_callback_errors += 1
+                if self.position_callback_errors in (1, 10, 100, 1000):
+                    log.warning("position telemetry callback failed (%d so far): %r", self.position_callback_errors, e)
 
         def on_mode(mode, now):
             tel.flight_mode = mode.name
@@ -164,8 +187,8 @@ class MavsdkFlight:
                 tel.connected = bool(await self._system.is_connected())
                 await asyncio.sleep(0.2)
 
+        self._pv_handle = t._plugin.subscribe_position_velocity_ned(on_pv)
         self._tasks = [
-            asyncio.create_task(follow(t.subscribe_position_velocity_ned(), on_pv), name="tel-position"),
             asyncio.create_task(follow(t.subscribe_flight_mode(), on_mode), name="tel-mode"),
             asyncio.create_task(follow(t.subscribe_armed(), on_armed), name="tel-armed"),
             asyncio.create_task(follow(t.subscribe_landed_state(), on_landed), name="tel-landed"),
@@ -329,6 +352,10 @@ class MavsdkFlight:
         self._vision_sent += 1
 
     async def close(self) -> None:
+        handle, self._pv_handle = self._pv_handle, None
+        if handle is not None:
+            with contextlib.suppress(Exception):
+                self._telemetry_plugin._plugin.unsubscribe_position_velocity_ned(handle)
         for task in self._tasks:
             task.cancel()
         for task in self._tasks:

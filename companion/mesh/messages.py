@@ -10,12 +10,21 @@ a lab network, parsing takes ~10 us, it is readable with any Zenoh tool
 (``z_sub -k 'swarm/**'``), and a version field lets the schema grow. A binary struct
 would save ~200 bytes a message and nothing we need.
 
-State message v1 (all numbers finite; frames: world, metres, m/s)::
+State message v2 (all numbers finite; frames: world, metres, m/s)::
 
-    {"v":1, "id":3, "seq":1234, "boot":2868838400,
+    {"v":2, "id":3, "seq":1234, "boot":2868838400,
      "p":[x,y,z], "vel":[vx,vy,vz], "J":0.42, "Jq":0.40, "s":0.40,
      "slot":2, "avoid":false, "phase":"flying", "fl":"offboard",
-     "modes":[[7,1],[9,2]], "hz":20.0, "nb":5, "ack":"9f0c2a1b3d4e5f60"}
+     "modes":[[7,1],[9,2]], "hz":20.0, "nb":5, "ack":"9f0c2a1b3d4e5f60",
+     "ts":8123.4561, "tx":8123.4572, "vc":[vx,vy], "pr":[x,y]}
+
+v2 adds optional timing and intent, each absent (or null) when unknown: ``ts`` when the
+position was sampled and ``tx`` when the message was sent, both on the SENDER's monotonic
+clock [s] (clocks are not synchronised: a receiver learns the offset from the exchange, see
+companion.mesh.clock), ``vc`` the velocity the sender commanded [m/s, world] and ``pr`` the
+position it predicts for itself [m, world]. A v1 message (no such keys) is still accepted: its
+ages fall back to the receive time. A v1-only build drops v2 under the ``version`` counter,
+which says what is wrong instead of a vague schema error.
 
 Command v1: ``{"v":1, "cmd":"start"|"stop"|"land", "cid":"<hex id>", "to":null|id, "by":"..."}``.
 """
@@ -28,8 +37,10 @@ import re
 import secrets
 from dataclasses import dataclass, field
 
-SCHEMA_VERSION = 1
-MAX_STATE_BYTES = 2048     # a v1 state is ~300 bytes; anything far larger is not ours
+SCHEMA_VERSION = 1         # commands
+STATE_VERSION = 2          # states (what we send)
+STATE_VERSIONS = (1, 2)    # states we accept
+MAX_STATE_BYTES = 2048     # a state is a few hundred bytes; anything far larger is not ours
 MAX_COMMAND_BYTES = 512
 MAX_AGENT_ID = 65535
 MAX_SLOT = 1023
@@ -40,6 +51,7 @@ MAX_SIGNAL = 1e12
 MAX_MODES = 64
 MAX_NEIGHBOURS = 4096
 MAX_LOOP_HZ = 10000.0
+MAX_CLOCK_S = 1e10         # a monotonic clock reading [s]: centuries of uptime is not a clock
 _NAME = re.compile(r"^[a-z][a-z0-9_]{0,23}$")   # phase and flight status words
 _CID = re.compile(r"^[0-9a-f]{8,32}$")
 
@@ -82,6 +94,9 @@ class StateMessage:
     flight: the autopilot's status word ("offboard", "hold", "landed", ...) or None,
     modes: (obstacle id, mode 1|2) per obstacle in the agent's table, loop_hz: its
     measured control rate, neighbours: how many fresh neighbours it uses.
+    t_sample / t_send: when the position was sampled and when the message was sent [s, the
+    sender's monotonic clock; None if unknown]. v_cmd: the velocity it commands (2,) [m/s,
+    world], predicted: where it predicts itself (2,) [m, world]; None if it does not say.
     boot: a random number drawn at process start; a new value means the agent
     restarted (its seq starts again). last_command: the id of the last swarm command
     the agent acted on (None before any): how ``companion mission`` confirms delivery.
@@ -103,11 +118,15 @@ class StateMessage:
     loop_hz: float | None = None
     neighbours: int | None = None
     last_command: str | None = None
+    t_sample: float | None = None
+    t_send: float | None = None
+    v_cmd: tuple[float, float] | None = None
+    predicted: tuple[float, float] | None = None
 
     def encode(self) -> bytes:
         """Compact JSON; raises ValueError if the message would not pass our own checks."""
         d = {
-            "v": SCHEMA_VERSION,
+            "v": STATE_VERSION,
             "id": self.agent_id,
             "seq": self.seq,
             "boot": self.boot,
@@ -125,6 +144,15 @@ class StateMessage:
             "nb": self.neighbours,
             "ack": self.last_command,
         }
+        # optional v2 keys go out only when known: a message stays as small as it needs to be
+        if self.t_sample is not None:
+            d["ts"] = _num(self.t_sample)
+        if self.t_send is not None:
+            d["tx"] = _num(self.t_send)
+        if self.v_cmd is not None:
+            d["vc"] = [_num(v) for v in self.v_cmd]
+        if self.predicted is not None:
+            d["pr"] = [_num(v) for v in self.predicted]
         data = json.dumps(d, separators=(",", ":"), allow_nan=False).encode()
         decode_state(data, self.agent_id)  # never send what a peer would drop
         return data
@@ -168,7 +196,7 @@ def _reject_constant(name: str):
     raise Rejected(NOT_FINITE, f"JSON constant {name} is not a finite number")
 
 
-def _load(data: bytes, limit: int) -> dict:
+def _load(data: bytes, limit: int, versions: tuple[int, ...] = (SCHEMA_VERSION,)) -> dict:
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise Rejected(TYPE, f"payload is {type(data).__name__}, not bytes")
     if len(data) > limit:
@@ -183,8 +211,9 @@ def _load(data: bytes, limit: int) -> dict:
         raise Rejected(SCHEMA, f"top level is {type(obj).__name__}, not an object")
     if "v" not in obj:
         raise Rejected(SCHEMA, "missing schema version 'v'")
-    if type(obj["v"]) is not int or obj["v"] != SCHEMA_VERSION:
-        raise Rejected(VERSION, f"schema version {obj['v']!r}, this build speaks {SCHEMA_VERSION}")
+    if type(obj["v"]) is not int or obj["v"] not in versions:
+        spoken = " or ".join(str(v) for v in versions)
+        raise Rejected(VERSION, f"schema version {obj['v']!r}, this build speaks {spoken}")
     return obj
 
 
@@ -215,9 +244,22 @@ def _float(obj: dict, key: str, bound: float, optional: bool = False, lo: float 
 
 
 def _vec3(obj: dict, key: str, bound: float) -> tuple[float, float, float]:
+    out = _vec(obj, key, bound, 3)
+    return (out[0], out[1], out[2])
+
+
+def _vec2(obj: dict, key: str, bound: float) -> tuple[float, float] | None:
+    """An optional horizontal vector: absent or null is None."""
+    if obj.get(key) is None:
+        return None
+    out = _vec(obj, key, bound, 2)
+    return (out[0], out[1])
+
+
+def _vec(obj: dict, key: str, bound: float, n: int) -> list[float]:
     v = obj.get(key)
-    if not isinstance(v, list) or len(v) != 3:
-        raise Rejected(TYPE, f"{key} must be a list of 3 numbers")
+    if not isinstance(v, list) or len(v) != n:
+        raise Rejected(TYPE, f"{key} must be a list of {n} numbers")
     out = []
     for i, c in enumerate(v):
         if type(c) not in (int, float):
@@ -228,7 +270,7 @@ def _vec3(obj: dict, key: str, bound: float) -> tuple[float, float, float]:
         if abs(f) > bound:
             raise Rejected(OUT_OF_RANGE, f"{key}[{i}]={f:g} beyond +-{bound:g}")
         out.append(f)
-    return (out[0], out[1], out[2])
+    return out
 
 
 def _word(obj: dict, key: str, optional: bool = False) -> str | None:
@@ -249,7 +291,9 @@ def _cid(obj: dict, key: str, optional: bool = False) -> str | None:
     return v
 
 
-_STATE_KEYS = {"v", "id", "seq", "boot", "p", "vel", "J", "Jq", "s", "slot", "avoid", "phase", "fl", "modes", "hz", "nb", "ack"}
+_STATE_KEYS_V1 = {"v", "id", "seq", "boot", "p", "vel", "J", "Jq", "s", "slot", "avoid", "phase", "fl", "modes",
+                  "hz", "nb", "ack"}
+_STATE_KEYS = {1: _STATE_KEYS_V1, 2: _STATE_KEYS_V1 | {"ts", "tx", "vc", "pr"}}
 _STATE_REQUIRED = {"v", "id", "seq", "boot", "p", "vel", "J", "s", "slot"}
 
 
@@ -260,8 +304,8 @@ def decode_state(data: bytes, key_agent_id: int | None) -> StateMessage:
     wrong schema, wrong types, NaN or infinity, absurd values, an oversize payload, or
     an id in the body that is not the id in the key (one agent speaking for another).
     """
-    obj = _load(data, MAX_STATE_BYTES)
-    extra = set(obj) - _STATE_KEYS
+    obj = _load(data, MAX_STATE_BYTES, STATE_VERSIONS)
+    extra = set(obj) - _STATE_KEYS[obj["v"]]
     missing = _STATE_REQUIRED - set(obj)
     if extra or missing:
         raise Rejected(SCHEMA, f"unknown keys {sorted(extra)}" if extra else f"missing keys {sorted(missing)}")
@@ -298,6 +342,10 @@ def decode_state(data: bytes, key_agent_id: int | None) -> StateMessage:
         loop_hz=_float(obj, "hz", MAX_LOOP_HZ, optional=True, lo=0.0),
         neighbours=_int(obj, "nb", 0, MAX_NEIGHBOURS, optional=True),
         last_command=_cid(obj, "ack", optional=True),
+        t_sample=_float(obj, "ts", MAX_CLOCK_S, optional=True),
+        t_send=_float(obj, "tx", MAX_CLOCK_S, optional=True),
+        v_cmd=_vec2(obj, "vc", MAX_SPEED_MPS),
+        predicted=_vec2(obj, "pr", MAX_POSITION_M),
     )
 
 

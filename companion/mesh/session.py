@@ -12,12 +12,17 @@ agent's loop reads the lock-guarded tables (``neighbours``, ``alive``,
 ``poll_commands``), and if a loop was attached a command also wakes ``next_command``
 through ``loop.call_soon_threadsafe``.
 
-Freshness is judged by local receive time (``time.monotonic``) and sequence, never by
-the sender's clock: within one boot of a sender, a seq not above the last accepted one
+Freshness for the TTL is judged by local receive time (``time.monotonic``) and sequence,
+never by the sender's clock alone: within one boot of a sender, a seq not above the last accepted one
 is dropped; a new boot id (the sender restarted) is accepted and starts over. A peer
 whose last state is older than ``ttl_s`` is not a neighbour. Liveliness says who is
 up; with the lease shortened (``lease_s``) a crashed peer's token goes within about
 a lease, but the TTL on states is what the controller must trust.
+
+Ages on one clock: each accepted state that carries its send time updates that peer's
+:class:`~companion.mesh.clock.ClockOffset` (reset when its boot changes), and the
+:class:`PeerState` keeps the offset of the moment, so ``sample_age_s`` is the age of the
+position the peer sampled, on our clock (see companion.mesh.clock for the assumptions).
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass, field
 
 from companion.mesh import messages as m
+from companion.mesh.clock import ClockOffset
 from companion.mesh.messages import Rejected, StateMessage, SwarmCommand
 
 log = logging.getLogger(__name__)
@@ -100,17 +106,34 @@ class MeshConfig:
 
 @dataclass(frozen=True)
 class PeerState:
-    """A peer's latest accepted state and when it arrived [s, this process' monotonic]."""
+    """A peer's latest accepted state, when it arrived [s, this process' monotonic], and the
+    peer's clock offset as estimated then (our clock minus its clock; None while unknown)."""
 
     state: StateMessage
     received_at: float
+    clock_offset: float | None = None
 
     @property
     def agent_id(self) -> int:
         return self.state.agent_id
 
     def age_s(self, now: float | None = None) -> float:
+        """Since we received it [s]."""
         return (time.monotonic() if now is None else now) - self.received_at
+
+    @property
+    def sampled_at(self) -> float:
+        """When the peer sampled the position it sent, on our clock [s]; the receive time when
+        the message has no sample time or the offset is not known yet."""
+        ts, off = self.state.t_sample, self.clock_offset
+        if ts is None or off is None:
+            return self.received_at
+        # never later than we got it: a sample cannot come from the future
+        return min(ts + off, self.received_at)
+
+    def sample_age_s(self, now: float | None = None) -> float:
+        """Age of the peer's position sample on our clock [s]."""
+        return (time.monotonic() if now is None else now) - self.sampled_at
 
 
 @dataclass
@@ -147,6 +170,7 @@ class Mesh:
         self._lock = threading.Lock()
         self._peers: dict[int, PeerState] = {}
         self._last_seq: dict[int, tuple[int, int]] = {}  # agent -> (boot, seq)
+        self._clocks: dict[int, ClockOffset] = {}          # agent -> its clock offset estimate
         self._alive: set[int] = set()
         self._commands: deque[SwarmCommand] = deque(maxlen=64)
         self._seen_commands: OrderedDict[str, None] = OrderedDict()
@@ -345,8 +369,15 @@ class Mesh:
                     if prev is not None and now - prev.received_at < self.config.ttl_s:
                         self.stats.dropped[m.STALE_SEQ] += 1
                         return
+                if last is not None and last[0] != msg.boot:
+                    self._clocks.pop(msg.agent_id, None)   # a restarted peer may run on another clock
                 self._last_seq[msg.agent_id] = (msg.boot, msg.seq)
-                self._peers[msg.agent_id] = PeerState(msg, now)
+                offset = None
+                if msg.t_send is not None:
+                    clock = self._clocks.setdefault(msg.agent_id, ClockOffset())
+                    clock.add(msg.t_send, now)
+                    offset = clock.offset
+                self._peers[msg.agent_id] = PeerState(msg, now, offset)
                 self.stats.accepted += 1
         except Rejected as e:
             self._drop(e.reason, e.detail, key)

@@ -41,6 +41,33 @@ def test_size_of_a_realistic_state_is_small():
     assert size < 400
 
 
+def test_v2_timing_and_intent_round_trip_and_are_optional():
+    s = state(t_sample=8123.4561, t_send=8123.4572, v_cmd=(0.3, -0.1), predicted=(1.05, -2.0))
+    assert decode_state(s.encode(), 3) == s
+    d = json.loads(s.encode())
+    assert d["v"] == 2 and d["vc"] == [0.3, -0.1] and d["pr"] == [1.05, -2.0]
+    bare = json.loads(state().encode())
+    assert not {"ts", "tx", "vc", "pr"} & set(bare)          # absent when unknown
+    back = decode_state(state().encode(), 3)
+    assert back.t_sample is None and back.t_send is None and back.v_cmd is None and back.predicted is None
+    nulls = dict(d, vc=None, pr=None, ts=None, tx=None)
+    assert decode_state(_bytes(nulls), 3).v_cmd is None
+
+
+def test_v1_state_from_an_older_build_is_still_accepted():
+    d = good_dict()
+    d["v"] = 1
+    s = decode_state(_bytes(d), 3)
+    assert s.t_sample is None and s.v_cmd is None and s.position == (1.0, -2.0, 1.2)
+
+
+def test_encode_refuses_non_finite_optional_fields():
+    for kw in ({"v_cmd": (math.nan, 0.0)}, {"predicted": (0.0, math.inf)}, {"t_sample": math.nan},
+               {"t_send": math.inf}):
+        with pytest.raises(ValueError):
+            state(**kw).encode()
+
+
 def test_none_fields_allowed():
     s = state(J_q=None, flight=None, loop_hz=None, neighbours=None, modes=(), last_command=None)
     assert decode_state(s.encode(), 3) == s
@@ -83,7 +110,16 @@ def _bytes(d: dict) -> bytes:
         (lambda d: d.__setitem__("extra", 1), m.SCHEMA),
         (lambda d: d.pop("seq"), m.SCHEMA),
         (lambda d: d.pop("v"), m.SCHEMA),
-        (lambda d: d.__setitem__("v", 2), m.VERSION),
+        (lambda d: d.__setitem__("v", 3), m.VERSION),
+        (lambda d: d.__setitem__("v", 0), m.VERSION),
+        (lambda d: d.__setitem__("ts", "now"), m.TYPE),
+        (lambda d: d.__setitem__("tx", 1e11), m.OUT_OF_RANGE),
+        (lambda d: d.__setitem__("vc", [0.1]), m.TYPE),
+        (lambda d: d.__setitem__("vc", [0.1, "0"]), m.TYPE),
+        (lambda d: d.__setitem__("vc", [0.1, 500.0]), m.OUT_OF_RANGE),
+        (lambda d: d.__setitem__("pr", [0.1, 0.2, 0.3]), m.TYPE),
+        (lambda d: d.__setitem__("pr", [1e9, 0.0]), m.OUT_OF_RANGE),
+        (lambda d: d.update(v=1, ts=1.0), m.SCHEMA),    # v1 has no timing keys
         (lambda d: d.__setitem__("v", "1"), m.VERSION),
     ],
 )
