@@ -90,7 +90,7 @@ class TickScheduler:
         dl = self.deadline()
         if pose_at is not None:
             t = max(self.earliest(), pose_at)
-            if t <= dl:
+            if self._last is None or t <= dl:
                 return t, POSE
         return dl, DEADLINE
 
