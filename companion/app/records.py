@@ -6,7 +6,8 @@ with a JSON Schema, so Foxglove plots every field without a plug-in. Topics:
 - ``/agent/tick`` (schema ``companion.AgentTick``): what the thesis' data saving kept (3.1):
   position, J, J_q, gradient and whether it was valid, each obstacle's mode and frame, the
   formation / gradient / avoidance / safety terms, commanded and measured velocity, neighbour
-  count and the age of their data, plus the failsafe action and loop timing.
+  count, the age of their data and those left out (by reason), the own pose's age and the
+  pose -> setpoint time, plus the failsafe action and loop timing (what woke the tick).
 - ``/agent/event`` (schema ``companion.AgentEvent``): phase changes, failsafes, journal lines.
 
 Writing happens on a writer thread fed by a bounded queue, so a slow SD card never delays the
@@ -50,11 +51,23 @@ TICK_SCHEMA: dict[str, Any] = {
         "v_cmd": {"type": "array", "items": {"type": "number"}, "description": "commanded [m/s, world]"},
         "v_meas": {"type": "array", "items": {"type": "number"}, "description": "measured [m/s, world]"},
         "neighbours": {"type": "integer"},
-        "neighbour_age_s": {"type": "number", "description": "oldest neighbour state used [s]"},
-        "pose_age_s": {"type": "number"},
+        "neighbour_age_s": {"type": "number",
+                            "description": "oldest neighbour position used: its sample's age on our clock [s]"},
+        "neighbour_ages_s": {"type": "array", "items": {"type": "number"},
+                             "description": "each used neighbour's sample age, by slot [s]"},
+        "neighbour_horizon_s": {"type": "number",
+                                "description": "longest prediction of a neighbour to the tick's time [s]"},
+        "neighbours_dropped": {"type": "object", "additionalProperties": {"type": "integer"},
+                               "description": "neighbours left out this tick, by reason (stale, not_member, ...)"},
+        "pose_age_s": {"type": "number", "description": "own pose's age at tick start, from its capture [s]"},
+        "pose_to_setpoint_s": {"type": "number",
+                               "description": "pose reached this process -> setpoint handed to MAVSDK [s]"},
+        "trigger": {"type": "string", "description": "pose (a new pose) | deadline (none within the deadline)"},
+        "late_s": {"type": "number", "description": "how long after it was due the tick started [s]"},
         "loop_dt_s": {"type": "number", "description": "time since the previous tick [s]"},
         "compute_s": {"type": "number", "description": "time spent in this tick [s]"},
-        "overruns": {"type": "integer", "description": "ticks so far that missed their deadline"},
+        "overruns": {"type": "integer", "description": "ticks so far that started over a period after due"},
+        "deadline_ticks": {"type": "integer", "description": "ticks so far that ran without a new pose"},
     },
 }
 

@@ -12,6 +12,12 @@ run now:
   one-period minimum interval would hold back every pose that arrives a little early after a
   late one, adding the stream's jitter to our own latency; the bucket absorbs that jitter while
   the number of ticks in any window stays within ``rate_hz`` x window + ``burst``;
+- a pose that comes when the ceiling does not allow a tick waits for it only briefly
+  (``max_hold_periods``); otherwise it is passed over and the tick runs on the next pose. A
+  stream faster than the rate (the stub's and PX4's default position rate, Motive's 120-240 Hz)
+  would otherwise have each tick run on a pose that waited up to a stream period for the
+  ceiling: passing over keeps every tick on a pose that just arrived, at the cost of uneven
+  intervals, which the law does not mind (it is given the time);
 - the deadline: without a new pose for ``deadline_s`` after the last tick the step runs anyway on
   the last pose, so the watchdog, the failsafes (stale pose -> hold -> land) and systemd's
   watchdog keep being fed when the stream stops.
@@ -33,6 +39,7 @@ DEADLINE = "deadline"  # no new pose within the deadline: ran on the last one
 DEADLINE_PERIODS = 2.0   # without a new pose, tick after this many periods
 BURST_TOKENS = 1.5       # jitter allowance of the rate ceiling [ticks]
 MIN_GAP_PERIODS = 0.5    # never two ticks closer than this [periods]
+MAX_HOLD_PERIODS = 0.1   # a pose waits at most this long for the ceiling, else the next one is used
 
 
 def deadline_for(period_s: float, watchdog_timeout_s: float) -> float:
@@ -55,7 +62,7 @@ class TickScheduler:
     """The ceiling and deadline rules of the event-driven control step (times in seconds)."""
 
     def __init__(self, period_s: float, deadline_s: float, *, burst: float = BURST_TOKENS,
-                 min_gap_periods: float = MIN_GAP_PERIODS) -> None:
+                 min_gap_periods: float = MIN_GAP_PERIODS, max_hold_periods: float = MAX_HOLD_PERIODS) -> None:
         if not period_s > 0:
             raise ValueError("period_s must be positive")
         if not deadline_s >= period_s:
@@ -66,6 +73,7 @@ class TickScheduler:
         self.deadline_s = float(deadline_s)
         self.burst = float(burst)
         self.min_gap_s = float(min_gap_periods) * self.period_s
+        self.max_hold_s = float(max_hold_periods) * self.period_s
         self._last: float | None = None   # start of the previous tick
         self._tokens = self.burst          # tokens left right after the previous tick
 
@@ -85,14 +93,19 @@ class TickScheduler:
         return -math.inf if self._last is None else self._last + self.deadline_s
 
     def due(self, pose_at: float | None) -> tuple[float, str]:
-        """(when the next tick should start, why): at the pose (or once the ceiling allows it) if
-        one is waiting since ``pose_at``, else at the deadline; whichever comes first."""
+        """(when the next tick should start, why): at the pose waiting since ``pose_at`` (or once
+        the ceiling allows, if that is within ``max_hold_s`` of it), else at the deadline."""
         dl = self.deadline()
-        if pose_at is not None:
-            t = max(self.earliest(), pose_at)
-            if self._last is None or t <= dl:
-                return t, POSE
+        if pose_at is not None and self.usable(pose_at):
+            return max(self.earliest(), pose_at), POSE
         return dl, DEADLINE
+
+    def usable(self, pose_at: float) -> bool:
+        """Whether a pose notified at ``pose_at`` gets a tick (False: pass over it, wait for the next)."""
+        if self._last is None:
+            return True
+        t = max(self.earliest(), pose_at)
+        return t - pose_at <= self.max_hold_s and t <= self.deadline()
 
     def start(self, now: float, pose_at: float | None) -> TickPlan:
         """Account for a tick starting at ``now`` (call once per tick, at its start)."""
@@ -125,6 +138,7 @@ class PoseWakeup:
         self._at: float | None = None
         self._waiter: asyncio.Future | None = None
         self.notified = 0
+        self.passed_over = 0   # notifications taken without a tick (the ceiling did not allow one)
 
     def attach(self, loop: asyncio.AbstractEventLoop) -> None:
         self._loop = loop
@@ -183,15 +197,21 @@ class PoseWakeup:
 async def next_tick(scheduler: TickScheduler, wakeup: PoseWakeup, clock=time.monotonic) -> tuple[float, float | None]:
     """Wait until the next tick may start; returns (start time, when its pose was notified or None).
 
-    Sleeps until a pose is notified or the deadline passes; a pose that came too soon after the
-    last tick waits for the ceiling (it is not dropped: the tick then runs on the newest pose)."""
+    Sleeps until a pose is notified or the deadline passes. A pose that came a little too soon
+    after the last tick waits for the ceiling; one that would wait longer is passed over (its
+    notification taken, counted in ``wakeup.passed_over``): the next pose wakes the loop, or the
+    deadline tick runs on the newest pose there is."""
     while True:
         now = clock()
         at = wakeup.pending_since
+        if at is not None and not scheduler.usable(at):
+            wakeup.take()
+            wakeup.passed_over += 1
+            continue
         due, trigger = scheduler.due(at)
         if now >= due:
             return now, (at if trigger == POSE else None)
         if at is not None:
-            await asyncio.sleep(due - now)       # waiting for the ceiling
+            await asyncio.sleep(due - now)       # waiting briefly for the ceiling
         else:
             await wakeup.wait(due - now)         # waiting for a pose, or the deadline

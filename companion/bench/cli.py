@@ -42,6 +42,7 @@ class BenchContext:
     repo: Path
     profile: bool  # take cProfile / py-spy profiles where a target is missed
     log: "callable"
+    scale: bool = True  # flight: also fly the larger swarms of the scale sweep
 
     def say(self, text: str) -> None:
         self.log(text)
@@ -59,6 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-profile", action="store_true",
                         help="skip the profiles taken where a target is missed")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    parser.add_argument("--no-scale", action="store_true",
+                        help="flight: only the main six-agent flights, not the larger swarms of the scale sweep")
 
 
 def run_benchmark(name: str, ctx: BenchContext) -> BenchmarkResult:
@@ -86,7 +89,8 @@ def run_benchmark(name: str, ctx: BenchContext) -> BenchmarkResult:
 
 def run(args: argparse.Namespace) -> int:
     log = (lambda text: None) if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))
-    ctx = BenchContext(quick=args.quick, repo=REPO, profile=not args.no_profile, log=log)
+    ctx = BenchContext(quick=args.quick, repo=REPO, profile=not args.no_profile, log=log,
+                       scale=not args.no_scale)
     names = args.only or list(BENCHMARKS)
     command = "companion bench " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["bench"] \
         else "companion bench" + (" --quick" if args.quick else "")

@@ -7,13 +7,19 @@ reads each agent's /proc (RSS, CPU time) once a second, and a profile of one age
 SITL world) is taken with py-spy when it is installed. Afterwards the agents' own flight
 records (MCAP, H5's `/agent/tick`) give, per control tick:
 
-- `pose_age_s`: tick start minus the pose sample's receive time, `compute_s`: tick start to
-  after the setpoint went out (and the record row was built), so pose -> setpoint is at most
-  their sum (the setpoint call itself is synchronous: MAVSDK's send returns before the
-  record);
-- `neighbour_age_s`: age of the oldest neighbour state used this tick (local receive clock);
-- `loop_dt_s`: interval since the previous tick, for missed deadlines (interval above 1.5
-  periods, i.e. a tick more than half a period late), and the agent's own `overruns` counter.
+- `pose_to_setpoint_s`: from the moment the pose reached the agent process (stamped on the
+  thread that received it: MAVSDK's callback thread, or NatNet's) to the moment MAVSDK took the
+  velocity setpoint (stamped after its call returned). It spans the wake-up of the event loop,
+  the failsafe step, the law and the send; records without it (an older agent) fall back to
+  the upper bound `pose_age_s` + `compute_s`;
+- `pose_age_s`: the pose's age at tick start (from its capture time), `compute_s`: tick start
+  to after the record row was built;
+- `neighbour_age_s`: age of the oldest neighbour state used this tick (its sample time on our
+  clock, through the sender's estimated clock offset);
+- `trigger` / `late_s`: whether the tick ran on a new pose or at the deadline without one, and
+  how long after it was due it started. A missed deadline is a tick that started more than half
+  a period after it was due (records without `late_s`: an interval above 1.5 periods), and the
+  agent's own `overruns` counter.
 
 Start-up: from each agent process' start to its first control tick in offboard, minus the time
 it spent on the ground waiting for the swarm's start command (which depends on the slowest
@@ -318,7 +324,7 @@ def sitl_alone_cpu(vehicles: int, seconds: float) -> float | None:
 def tick_arrays(flight: Flight, skip_s: float = 1.0) -> dict[str, np.ndarray]:
     """Concatenate every agent's offboard ticks after the first skip_s of mission time."""
     keys = ("pose_age_s", "compute_s", "neighbour_age_s", "loop_dt_s")
-    out: dict[str, list[float]] = {k: [] for k in keys}
+    out: dict[str, list[float]] = {k: [] for k in keys + ("pose_to_setpoint_s", "on_deadline")}
     for rows in flight.ticks.values():
         for r in rows:
             if r.get("t", 0.0) < skip_s or r.get("action") != "FLY":
@@ -327,6 +333,10 @@ def tick_arrays(flight: Flight, skip_s: float = 1.0) -> dict[str, np.ndarray]:
                 continue
             for k in keys:
                 out[k].append(float(r[k]))
+            measured = r.get("pose_to_setpoint_s")
+            out["pose_to_setpoint_s"].append(float(measured) if measured is not None
+                                             else float(r["pose_age_s"]) + float(r["compute_s"]))
+            out["on_deadline"].append(1.0 if r.get("trigger") == "deadline" else 0.0)
     return {k: np.asarray(v) for k, v in out.items()}
 
 
@@ -338,7 +348,8 @@ def missed_fraction(flight: Flight, skip_s: float = 1.0) -> tuple[float, float, 
         if len(rows) < 2:
             continue
         ticks += len(rows)
-        late += sum(1 for r in rows if r["loop_dt_s"] > LATE_FACTOR * PERIOD_S)
+        late += sum(1 for r in rows if (r["late_s"] > (LATE_FACTOR - 1.0) * PERIOD_S if r.get("late_s") is not None
+                                        else r["loop_dt_s"] > LATE_FACTOR * PERIOD_S))
         overruns += max(0, int(rows[-1].get("overruns") or 0) - int(rows[0].get("overruns") or 0))
     if not ticks:
         return float("nan"), float("nan"), 0
@@ -382,10 +393,10 @@ def run(ctx) -> BenchmarkResult:
 
     result = BenchmarkResult("flight", targets=list(TARGETS))
     window = 4.0 if ctx.quick else 20.0
-    sizes = () if ctx.quick else SCALE_SIZES
+    sizes = () if ctx.quick or not getattr(ctx, "scale", True) else SCALE_SIZES
     n_main = 2 if ctx.quick else 6
     result.facts = {"rate_hz": RATE_HZ, "window_s": window, "scenario": "paper-test1 resized",
-                    "late_tick": f"interval > {LATE_FACTOR} periods", "scale_sizes": list(sizes)}
+                    "late_tick": f"started > {LATE_FACTOR - 1.0:g} periods after due (older records: interval > {LATE_FACTOR} periods)", "scale_sizes": list(sizes)}
     repeats = 1 if ctx.quick else 3
     result.facts["main_flights"] = repeats
     flights = []
@@ -404,10 +415,12 @@ def run(ctx) -> BenchmarkResult:
     a = {k: np.concatenate([x[k] for x in arrays]) for k in arrays[0]}
     if a["pose_age_s"].size == 0:
         raise NotReady("flight records have no FLY ticks with timing fields")
-    result.add(f"{key}.pose_to_setpoint_ms", "ms", 1000.0 * (a["pose_age_s"] + a["compute_s"]),
-               f"pose receive -> setpoint sent (upper bound: pose age at tick start + tick compute), "
+    result.add(f"{key}.pose_to_setpoint_ms", "ms", 1000.0 * a["pose_to_setpoint_s"],
+               f"pose reached the agent process -> setpoint handed to MAVSDK, "
                f"every FLY tick of every agent, {len(flights)} flights pooled")
-    per_flight = [1000.0 * (x["pose_age_s"] + x["compute_s"]) for x in arrays if x["pose_age_s"].size]
+    result.add(f"{key}.ticks_on_deadline", "%", [100.0 * float(np.mean(x["on_deadline"])) for x in arrays if x["on_deadline"].size],
+               "FLY ticks that ran at the deadline without a new pose, per flight")
+    per_flight = [1000.0 * x["pose_to_setpoint_s"] for x in arrays if x["pose_age_s"].size]
     result.add(f"{key}.pose_to_setpoint_p50_by_flight_ms", "ms", [float(np.median(v)) for v in per_flight])
     result.add(f"{key}.pose_to_setpoint_p99_by_flight_ms", "ms", [float(np.percentile(v, 99)) for v in per_flight])
     result.add(f"{key}.pose_age_ms", "ms", 1000.0 * a["pose_age_s"], "pose age at tick start")
@@ -438,6 +451,7 @@ def run(ctx) -> BenchmarkResult:
         (f"SITL {n_main} agents: pose age at tick start / tick compute", [f"{key}.pose_age_ms", f"{key}.tick_compute_ms"], "median,p99"),
         (f"SITL {n_main} agents: neighbour data age", f"{key}.neighbour_age_ms", "median,p99"),
         (f"SITL {n_main} agents: missed deadlines (per flight: median, max)", f"{key}.missed_deadlines", "median,max"),
+        (f"SITL {n_main} agents: ticks without a new pose (per flight: median, max)", f"{key}.ticks_on_deadline", "median,max"),
         (f"agent CPU in flight ({n_main} agents)", f"{key}.agent_cpu_percent", "median"),
         ("agent RSS in flight", f"{key}.agent_rss_mb", "median,max"),
         ("start-up to first setpoint (own time, without the wait for start)", f"{key}.startup_to_first_setpoint_s", "median,max"),

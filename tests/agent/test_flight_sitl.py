@@ -97,6 +97,21 @@ def flight_arms_takes_off_flies_offboard_and_lands_on_mission_land(flight, tmp_p
     assert flying[-1]["position"][0] > flying[0]["position"][0] + 0.2
     for key in ("J", "J_q", "gradient", "gradient_valid", "terms", "neighbours", "neighbour_age_s"):
         assert key in flying[-1]
+    _check_event_driven(ticks, flying, rate_hz=20.0)
+
+
+def _check_event_driven(ticks, flying, rate_hz):
+    """The step ran on the autopilot's poses (MAVSDK's callback woke it), under the rate ceiling,
+    with each datum's age recorded. Bounds, not speed: the benchmark holds the latency targets."""
+    on_pose = [t for t in flying if t["trigger"] == "pose"]
+    assert len(on_pose) >= len(flying) // 2, f"only {len(on_pose)} of {len(flying)} ticks ran on a new pose"
+    lat = sorted(t["pose_to_setpoint_s"] for t in on_pose if t["pose_to_setpoint_s"] is not None)
+    assert lat and lat[0] >= 0.0
+    assert lat[len(lat) // 2] < 1.0 / rate_hz, "the median pose waited a whole period: not woken by the pose"
+    assert all(t["pose_age_s"] is not None and t["pose_age_s"] >= 0.0 for t in flying)
+    times = [t["t"] for t in ticks]
+    for t0 in times:                           # the rate is a ceiling over any second
+        assert sum(1 for t in times if t0 <= t < t0 + 1.0) <= rate_hz + 2
 
 
 def flight_sigterm_lands_before_exit(flight, tmp_path):

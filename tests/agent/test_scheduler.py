@@ -34,6 +34,8 @@ def simulate(sched: TickScheduler, poses: list[float], until: float):
     pending = None
     t = 0.0
     while True:
+        if pending is not None and not sched.usable(pending):
+            pending = None        # passed over, as next_tick does: the next pose wakes the loop
         due, _ = sched.due(pending)
         due = max(due, t)
         nxt_pose = poses[i] if i < len(poses) else float("inf")
@@ -87,6 +89,18 @@ def test_a_jittery_stream_at_the_rate_is_not_held_back():
     assert all(t == pytest.approx(p) for (t, _trig, p, _plan) in ticks)   # each at its pose
 
 
+def test_a_stream_faster_than_the_rate_gets_ticks_on_fresh_poses_only():
+    """30 Hz poses under a 20 Hz ceiling: a pose that would wait long for the ceiling is passed
+    over, so every tick runs on a pose that just arrived, and the rate stays under the ceiling."""
+    s = TickScheduler(P, 2 * P)
+    poses = [k / 30.0 for k in range(300)]
+    ticks = simulate(s, poses, 10.0)
+    waits = [t - p for t, trig, p, _ in ticks if trig == POSE]
+    assert len(waits) == len(ticks)
+    assert max(waits) <= s.max_hold_s + 1e-12
+    assert 10.0 / P * 0.7 <= len(ticks) <= 10.0 / P + s.burst
+
+
 def test_the_deadline_ticks_without_poses_and_never_faster_than_the_rate():
     s = TickScheduler(P, 2 * P)
     ticks = simulate(s, [0.0, 0.05], 1.0)
@@ -97,13 +111,16 @@ def test_the_deadline_ticks_without_poses_and_never_faster_than_the_rate():
     assert [trig for _, trig, *_ in ticks[2:]] == [DEADLINE] * (len(ticks) - 2)
 
 
-def test_a_pose_soon_after_a_deadline_tick_waits_for_the_gap_only():
+def test_a_pose_soon_after_a_tick_is_passed_over_and_the_next_one_runs_at_once():
     s = TickScheduler(P, 2 * P)
     s.start(0.0, 0.0)
     plan = s.start(0.1, None)                             # deadline tick
     assert plan.trigger == DEADLINE and plan.late_s == pytest.approx(0.0)
-    due, trig = s.due(0.101)
-    assert trig == POSE and 0.101 <= due <= 0.1 + P      # within a period, not a full deadline
+    assert not s.usable(0.101)                            # would wait half a period for the gap
+    assert s.due(0.101) == (pytest.approx(0.2), DEADLINE)
+    assert s.usable(0.123)                                # within the short hold: waits for it
+    assert s.due(0.123) == (pytest.approx(0.125), POSE)
+    assert s.due(0.13) == (pytest.approx(0.13), POSE)     # after the gap: at once
 
 
 def test_lateness_is_measured_from_when_the_tick_was_due():
