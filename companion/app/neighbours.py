@@ -11,7 +11,6 @@ from a non-finite number (the position as sent is used instead). A neighbour old
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import Counter
 
@@ -29,20 +28,21 @@ DUPLICATE_SLOT = "duplicate_slot"  # another agent claims the same slot (the old
 DROP_REASONS = (STALE, NOT_MEMBER, BAD_SLOT, DUPLICATE_SLOT)
 
 
-def predict_position(position: np.ndarray, velocity: np.ndarray | None, age_s: float,
+def predict_position(position, velocity, age_s: float,
                      max_horizon_s: float = MAX_HORIZON_S) -> tuple[np.ndarray, float]:
     """(position carried ``age_s`` ahead along ``velocity``, the horizon used [s]).
 
     The horizon is ``age_s`` clipped to [0, max_horizon_s]; with no velocity, or any non-finite
-    input, the position is returned as it was (horizon 0)."""
-    p = np.asarray(position, dtype=float).reshape(2)
+    input, the position is returned as it was (horizon 0). Scalar arithmetic: it runs for every
+    neighbour before the setpoint goes out."""
+    px, py = float(position[0]), float(position[1])
     if velocity is None or not math.isfinite(age_s):
-        return p, 0.0
-    v = np.asarray(velocity, dtype=float).reshape(2)
-    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(p))):
-        return p, 0.0
+        return np.array((px, py)), 0.0
+    vx, vy = float(velocity[0]), float(velocity[1])
+    if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(vx) and math.isfinite(vy)):
+        return np.array((px, py)), 0.0
     h = min(max(float(age_s), 0.0), float(max_horizon_s))
-    return p + v * h, h
+    return np.array((px + vx * h, py + vy * h)), h
 
 
 def fresh_and_predicted(peers: list[Peer], max_age_s: float, max_horizon_s: float = MAX_HORIZON_S,
@@ -56,9 +56,10 @@ def fresh_and_predicted(peers: list[Peer], max_age_s: float, max_horizon_s: floa
             if drops is not None:
                 drops[STALE] += 1
             continue
-        sent = np.asarray(p.position, dtype=float).reshape(2)
-        pos, h = predict_position(sent, p.velocity, p.age_s, max_horizon_s)
-        out.append(dataclasses.replace(p, position=pos, sampled_position=sent, horizon_s=h))
+        pos, h = predict_position(p.position, p.velocity, p.age_s, max_horizon_s)
+        out.append(Peer(agent_id=p.agent_id, slot=p.slot, position=pos, signal=p.signal, age_s=p.age_s,
+                        phase=p.phase, velocity=p.velocity, v_cmd=p.v_cmd, predicted=p.predicted,
+                        sampled_position=p.position, horizon_s=h, rx_age_s=p.rx_age_s))
     return out
 
 
