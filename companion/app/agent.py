@@ -96,6 +96,7 @@ class TickView:
     plan: TickPlan | None            # why it ran and how late
     pose: PoseSample | None
     pose_age_s: float | None         # since the pose was captured [s]
+    pose_fresh: bool                 # not used by an earlier tick (a new sample)
     peers: list[Peer]                # usable by the law: fresh, predicted to ``now``
     dropped: Counter                 # neighbours left out this tick, by reason
 
@@ -233,6 +234,7 @@ class Agent:
         self.scheduler = TickScheduler(period, deadline_for(period, self.cfg.failsafe.watchdog_periods * period))
         self.wakeup = PoseWakeup()
         self._window = StatusWindow()
+        self._last_pose_rx: float | None = None
 
     # ------------------------------------------------------------------ journal
 
@@ -514,8 +516,8 @@ class Agent:
 
     async def _control_loop(self) -> None:
         while True:
-            now, _ = await next_tick(self.scheduler, self.wakeup)
-            plan = self.scheduler.start(now, self.wakeup.take())
+            now, passed = await next_tick(self.scheduler, self.wakeup)
+            plan = self.scheduler.start(now, self.wakeup.take(), passed, self.wakeup.interval_s)
             self._account_start(now, plan)
             self._keep_alive(now)
             self._tick(now, plan)
@@ -608,9 +610,12 @@ class Agent:
         set_count = getattr(self.mesh, "set_neighbour_count", None)
         if set_count is not None:
             set_count(len(peers))
+        fresh = pose is not None and pose.t_rx != self._last_pose_rx
+        if pose is not None:
+            self._last_pose_rx = pose.t_rx
         return TickView(now=now, plan=plan, pose=pose,
                         pose_age_s=pose.age_s(now) if pose is not None else None,
-                        peers=peers, dropped=dropped)
+                        pose_fresh=fresh, peers=peers, dropped=dropped)
 
     def _usable_peers(self, peers, dropped: Counter | None = None) -> list:
         """Neighbours the control law may use: members of this swarm, a slot of the formation
@@ -765,6 +770,7 @@ class Agent:
             "pose_age_s": view.pose_age_s,
             "pose_to_setpoint_s": (result.setpoint_t - pose.t_rx
                                    if result.setpoint_t is not None and pose is not None else None),
+            "pose_fresh": view.pose_fresh,
             "trigger": plan.trigger if plan is not None else None,
             "late_s": plan.late_s if plan is not None else None,
             "loop_dt_s": self.stats.last_dt_s, "compute_s": time.monotonic() - view.now,

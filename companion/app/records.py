@@ -62,6 +62,7 @@ TICK_SCHEMA: dict[str, Any] = {
         "pose_age_s": {"type": "number", "description": "own pose's age at tick start, from its capture [s]"},
         "pose_to_setpoint_s": {"type": "number",
                                "description": "pose reached this process -> setpoint handed to MAVSDK [s]"},
+        "pose_fresh": {"type": "boolean", "description": "the pose is a new sample (no earlier tick used it)"},
         "trigger": {"type": "string", "description": "pose (a new pose) | deadline (none within the deadline)"},
         "late_s": {"type": "number", "description": "how long after it was due the tick started [s]"},
         "loop_dt_s": {"type": "number", "description": "time since the previous tick [s]"},

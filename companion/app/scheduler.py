@@ -13,7 +13,8 @@ run now:
   late one, adding the stream's jitter to our own latency; the bucket absorbs that jitter while
   the number of ticks in any window stays within ``rate_hz`` x window + ``burst``;
 - a pose that comes when the ceiling does not allow a tick waits for it only briefly
-  (``max_hold_periods``); otherwise it is passed over and the tick runs on the next pose. A
+  (``max_hold_periods``); otherwise it is passed over and the tick runs on the next pose (or on
+  the passed-over one, once the next is overdue). A
   stream faster than the rate (the stub's and PX4's default position rate, Motive's 120-240 Hz)
   would otherwise have each tick run on a pose that waited up to a stream period for the
   ceiling: passing over keeps every tick on a pose that just arrived, at the cost of uneven
@@ -92,13 +93,16 @@ class TickScheduler:
         """When the next tick runs even without a new pose."""
         return -math.inf if self._last is None else self._last + self.deadline_s
 
-    def due(self, pose_at: float | None) -> tuple[float, str]:
+    def due(self, pose_at: float | None, passed_at: float | None = None,
+            stream_interval_s: float | None = None) -> tuple[float, str]:
         """(when the next tick should start, why): at the pose waiting since ``pose_at`` (or once
-        the ceiling allows, if that is within ``max_hold_s`` of it), else at the deadline."""
-        dl = self.deadline()
+        the ceiling allows, if that is within ``max_hold_s`` of it); else, if a pose was passed
+        over at ``passed_at``, at its :meth:`fallback`; else at the deadline."""
         if pose_at is not None and self.usable(pose_at):
             return max(self.earliest(), pose_at), POSE
-        return dl, DEADLINE
+        if passed_at is not None:
+            return self.fallback(passed_at, stream_interval_s), POSE
+        return self.deadline(), DEADLINE
 
     def usable(self, pose_at: float) -> bool:
         """Whether a pose notified at ``pose_at`` gets a tick (False: pass over it, wait for the next)."""
@@ -107,9 +111,21 @@ class TickScheduler:
         t = max(self.earliest(), pose_at)
         return t - pose_at <= self.max_hold_s and t <= self.deadline()
 
-    def start(self, now: float, pose_at: float | None) -> TickPlan:
-        """Account for a tick starting at ``now`` (call once per tick, at its start)."""
-        due, trigger = self.due(pose_at)
+    def fallback(self, passed_at: float, stream_interval_s: float | None) -> float:
+        """When a passed-over pose gets its tick after all, if no newer one came: once the next
+        pose of the stream is overdue (1.5 of its intervals, when known) and the ceiling allows,
+        never after the deadline. A stream that stalls after a burst thus costs at most that
+        wait, not the whole deadline."""
+        t = self.earliest()
+        if stream_interval_s is not None and math.isfinite(stream_interval_s):
+            t = max(t, passed_at + 1.5 * stream_interval_s)
+        return min(t, self.deadline())
+
+    def start(self, now: float, pose_at: float | None, passed_at: float | None = None,
+              stream_interval_s: float | None = None) -> TickPlan:
+        """Account for a tick starting at ``now`` (call once per tick, at its start), with what
+        :meth:`due` was given."""
+        due, trigger = self.due(pose_at, passed_at, stream_interval_s)
         due = min(due, now) if math.isfinite(due) else now
         if self._last is None:
             interval = 0.0
@@ -139,6 +155,8 @@ class PoseWakeup:
         self._waiter: asyncio.Future | None = None
         self.notified = 0
         self.passed_over = 0   # notifications taken without a tick (the ceiling did not allow one)
+        self.interval_s: float | None = None   # smoothed interval between notifications [s]
+        self._last_notify: float | None = None
 
     def attach(self, loop: asyncio.AbstractEventLoop) -> None:
         self._loop = loop
@@ -148,6 +166,10 @@ class PoseWakeup:
         now = time.monotonic()
         with self._lock:
             self.notified += 1
+            last, self._last_notify = self._last_notify, now
+            if last is not None:   # the stream's interval, smoothed (what a passed-over pose waits for)
+                dt = now - last
+                self.interval_s = dt if self.interval_s is None else 0.8 * self.interval_s + 0.2 * dt
             if self._at is not None:
                 return
             self._at = now
@@ -194,24 +216,28 @@ class PoseWakeup:
             self._waiter = None
 
 
-async def next_tick(scheduler: TickScheduler, wakeup: PoseWakeup, clock=time.monotonic) -> tuple[float, float | None]:
-    """Wait until the next tick may start; returns (start time, when its pose was notified or None).
+async def next_tick(scheduler: TickScheduler, wakeup: PoseWakeup,
+                    clock=time.monotonic) -> tuple[float, float | None]:
+    """Wait until the next tick may start; returns (start time, when the pose passed over last
+    was notified, or None). Call ``scheduler.start(now, wakeup.take(), passed, wakeup.interval_s)``.
 
     Sleeps until a pose is notified or the deadline passes. A pose that came a little too soon
     after the last tick waits for the ceiling; one that would wait longer is passed over (its
-    notification taken, counted in ``wakeup.passed_over``): the next pose wakes the loop, or the
-    deadline tick runs on the newest pose there is."""
+    notification taken, counted in ``wakeup.passed_over``): the next pose wakes the loop, or, if
+    none comes, the passed-over one gets its tick at :meth:`TickScheduler.fallback`."""
+    passed: float | None = None
     while True:
         now = clock()
         at = wakeup.pending_since
         if at is not None and not scheduler.usable(at):
             wakeup.take()
             wakeup.passed_over += 1
+            passed = at
             continue
-        due, trigger = scheduler.due(at)
+        due, _ = scheduler.due(at, passed, wakeup.interval_s)
         if now >= due:
-            return now, (at if trigger == POSE else None)
+            return now, (None if at is not None else passed)
         if at is not None:
             await asyncio.sleep(due - now)       # waiting briefly for the ceiling
         else:
-            await wakeup.wait(due - now)         # waiting for a pose, or the deadline
+            await wakeup.wait(due - now)         # waiting for a pose, the fallback or the deadline

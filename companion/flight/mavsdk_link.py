@@ -17,6 +17,11 @@ blocking plugin (``OffboardAsync._plugin``) and send every setpoint through one
 wakes up after the watchdog fired cannot overwrite the watchdog's zero. The same C++ file
 shows the re-send trap of DESIGN.md 5: the timer keeps sending the last setpoint until the
 heartbeat shows a mode other than OFFBOARD for 3 s, whatever our loop does.
+
+The local position is the one telemetry stream taken on MAVSDK's own callback thread (the
+blocking plugin's subscribe) rather than through the asyncio wrapper: it is stamped the moment
+it reaches Python, stored as one tuple, and ``on_position`` (the agent's wake-up) is called
+there, so the control step starts on it without waiting for the event loop to drain a queue.
 """
 
 from __future__ import annotations

@@ -38,6 +38,12 @@ def test_minimal_config_gets_documented_defaults(tmp_path):
     assert cfg.failsafe.pose_stale_hold_s < cfg.failsafe.pose_stale_land_s
     assert cfg.mesh.multicast_scouting is False and cfg.mesh.gossip_scouting is False
     assert cfg.records_dir is None and cfg.mocap is None
+    assert cfg.mesh.neighbour_max_age_s == pytest.approx(0.5)
+
+
+def test_neighbour_max_age_defaults_to_the_ttl_when_that_is_shorter(tmp_path):
+    text = GOOD.replace('mesh: {listen: ["tcp/127.0.0.1:7447"]}', 'mesh: {listen: ["tcp/127.0.0.1:7447"], ttl_s: 0.3}')
+    assert load_drone_config(write(tmp_path, text)).mesh.neighbour_max_age_s == pytest.approx(0.3)
 
 
 @pytest.mark.parametrize("shipped", sorted((REPO / "configs" / "drones").glob("*.yaml")), ids=lambda p: p.name)
@@ -75,6 +81,9 @@ BAD = [
     ("flight: {altitude_m: 1.0}", "flight: {altitude_m: 1.0}\nfailsafe: {on_sigterm: explode}",
      "failsafe.on_sigterm", "land, hold"),
     (f"scenario: {SCENARIO}", "scenario: nowhere.yaml", "scenario", "no such file"),
+    ('mesh: {listen: ["tcp/127.0.0.1:7447"]}',
+     'mesh: {listen: ["tcp/127.0.0.1:7447"], ttl_s: 0.3, neighbour_max_age_s: 0.4}',
+     "mesh.neighbour_max_age_s", "mesh.ttl_s"),
 ]
 
 

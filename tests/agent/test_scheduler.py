@@ -25,18 +25,18 @@ from companion.app.scheduler import (
 P = 0.05   # 20 Hz
 
 
-def simulate(sched: TickScheduler, poses: list[float], until: float):
-    """Tick times of an ideal loop (wakes exactly when due) for pose arrivals ``poses``:
-    [(start, trigger, pose_at)]."""
+def simulate(sched: TickScheduler, poses: list[float], until: float, stream_interval_s=None):
+    """Tick times of an ideal loop (wakes exactly when due, decides as next_tick does) for pose
+    arrivals ``poses``: [(start, trigger, pose_at or passed_at, plan)]."""
     poses = sorted(poses)
     ticks = []
     i = 0
-    pending = None
+    pending = passed = None
     t = 0.0
     while True:
         if pending is not None and not sched.usable(pending):
-            pending = None        # passed over, as next_tick does: the next pose wakes the loop
-        due, _ = sched.due(pending)
+            passed, pending = pending, None   # passed over: the next pose (or the fallback) ticks
+        due, _ = sched.due(pending, passed, stream_interval_s)
         due = max(due, t)
         nxt_pose = poses[i] if i < len(poses) else float("inf")
         if nxt_pose <= due:
@@ -50,9 +50,9 @@ def simulate(sched: TickScheduler, poses: list[float], until: float):
         t = due
         if t >= until:
             break
-        plan = sched.start(t, pending)
-        ticks.append((t, plan.trigger, pending, plan))
-        pending = None
+        plan = sched.start(t, pending, None if pending is not None else passed, stream_interval_s)
+        ticks.append((t, plan.trigger, pending if pending is not None else passed, plan))
+        pending = passed = None
     return ticks
 
 
@@ -94,7 +94,7 @@ def test_a_stream_faster_than_the_rate_gets_ticks_on_fresh_poses_only():
     over, so every tick runs on a pose that just arrived, and the rate stays under the ceiling."""
     s = TickScheduler(P, 2 * P)
     poses = [k / 30.0 for k in range(300)]
-    ticks = simulate(s, poses, 10.0)
+    ticks = simulate(s, poses, 10.0, stream_interval_s=1 / 30.0)
     waits = [t - p for t, trig, p, _ in ticks if trig == POSE]
     assert len(waits) == len(ticks)
     assert max(waits) <= s.max_hold_s + 1e-12
@@ -121,6 +121,21 @@ def test_a_pose_soon_after_a_tick_is_passed_over_and_the_next_one_runs_at_once()
     assert s.usable(0.123)                                # within the short hold: waits for it
     assert s.due(0.123) == (pytest.approx(0.125), POSE)
     assert s.due(0.13) == (pytest.approx(0.13), POSE)     # after the gap: at once
+    # passed over and no newer pose: it ticks once the next is overdue, not at the deadline
+    assert s.due(None, passed_at=0.101, stream_interval_s=0.02) == (pytest.approx(0.131), POSE)
+    assert s.due(None, passed_at=0.101, stream_interval_s=None) == (pytest.approx(0.125), POSE)
+    assert s.due(None, passed_at=0.101, stream_interval_s=5.0) == (pytest.approx(0.2), POSE)
+
+
+def test_a_burst_then_silence_costs_the_fallback_not_the_deadline():
+    """A starved sender's poses come in bursts: the second of a pair is passed over, and with
+    nothing after it, it ticks at the fallback (the stream is 20 Hz on average)."""
+    s = TickScheduler(P, 2 * P)
+    poses = sorted([k * 0.1 for k in range(20)] + [k * 0.1 + 0.002 for k in range(20)])
+    ticks = simulate(s, poses, 2.0, stream_interval_s=P)
+    assert all(trig == POSE for _, trig, *_ in ticks)
+    ages = [t - p for t, _trig, p, _ in ticks]
+    assert max(ages) <= 1.5 * P + 1e-9                     # never the whole deadline
 
 
 def test_lateness_is_measured_from_when_the_tick_was_due():
@@ -172,10 +187,10 @@ async def _run_loop(sched, wake, seconds, on_tick=None):
     ticks = []
     end = time.monotonic() + seconds
     while time.monotonic() < end:
-        now, _ = await next_tick(sched, wake)
+        now, passed = await next_tick(sched, wake)
         at = wake.take()
-        plan = sched.start(now, at)
-        ticks.append((now, plan.trigger, at))
+        plan = sched.start(now, at, passed, wake.interval_s)
+        ticks.append((now, plan.trigger, at if at is not None else passed))
         if on_tick is not None:
             on_tick(now)
     return ticks

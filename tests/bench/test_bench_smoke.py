@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.bench.readme import END, START, render_table, rewrite_readme
@@ -149,6 +150,24 @@ def test_flight_latency_and_missed_deadlines_from_records():
     assert float((a["pose_age_s"] + a["compute_s"]).max()) == pytest.approx(0.011)
     late, overruns, ticks = missed_fraction(fl, skip_s=1.0)
     assert ticks == 200 and late == pytest.approx(1 / 200) and overruns == pytest.approx(1 / 200)
+
+
+def test_pose_to_setpoint_is_the_measured_span_when_the_record_has_it():
+    """An event-driven agent records pose receipt -> setpoint handed to MAVSDK itself; the bench
+    uses that, and judges lateness from when each tick was due, not from its interval (a tick
+    that waits for a late pose is not a missed deadline of ours)."""
+    from companion.bench.flight import missed_fraction, tick_arrays
+
+    fl = _flight_with_ticks()
+    for aid, rows in fl.ticks.items():
+        for k, r in enumerate(rows):
+            r.update(pose_to_setpoint_s=0.0015, trigger="deadline" if k == 3 else "pose",
+                     late_s=0.03 if (aid == 1 and k == 10) else 0.0)
+    a = tick_arrays(fl, skip_s=1.0)
+    assert np.allclose(a["pose_to_setpoint_s"], 0.0015)
+    assert a["on_deadline"].sum() == 2
+    late, _overruns, ticks = missed_fraction(fl, skip_s=1.0)
+    assert ticks == 200 and late == pytest.approx(1 / 200)   # agent 1's late start; agent 2's long interval is not
 
 
 def test_startup_excludes_the_wait_for_start():
