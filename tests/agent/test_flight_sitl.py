@@ -356,8 +356,10 @@ def flight_no_neighbours_for_too_long_holds_and_resumes_when_they_return(flight,
         deadline = time.monotonic() + 2
         while f.vehicle_speed()[1] > 0.05:
             assert time.monotonic() < deadline, "still moving while holding for neighbours"
-        flight.notes.append(f"no neighbours: HOLD {t_hold:.2f} s after the last state (TTL 1 s + 1 s)")
-        assert 1.7 < t_hold < 3.0
+        # the law stops using a neighbour once its sample is older than mesh.neighbour_max_age_s
+        # (0.5 s), and the failsafe counts the law's neighbours: HOLD after that + 1 s
+        flight.notes.append(f"no neighbours: HOLD {t_hold:.2f} s after the last state (max age 0.5 s + 1 s)")
+        assert 1.2 < t_hold < 3.0
         peer.publishing.set()
         f.out.wait_for("failsafe: FLY", 4)
         deadline = time.monotonic() + 4
