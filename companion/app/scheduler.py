@@ -37,16 +37,18 @@ from dataclasses import dataclass
 POSE = "pose"          # the tick ran on a pose that arrived since the last tick
 DEADLINE = "deadline"  # no new pose within the deadline: ran on the last one
 
-DEADLINE_PERIODS = 2.0   # without a new pose, tick after this many periods
+DEADLINE_PERIODS = 1.5   # without a new pose, tick after this many periods
+WATCHDOG_MARGIN_PERIODS = 1.5  # ... and at least this long before the loop watchdog would trip
 BURST_TOKENS = 1.5       # jitter allowance of the rate ceiling [ticks]
 MIN_GAP_PERIODS = 0.5    # never two ticks closer than this [periods]
 MAX_HOLD_PERIODS = 0.1   # a pose waits at most this long for the ceiling, else the next one is used
 
 
 def deadline_for(period_s: float, watchdog_timeout_s: float) -> float:
-    """The deadline [s]: DEADLINE_PERIODS, but at least a period before the loop watchdog would
-    trip (the deadline tick is what beats it when the stream stops), and never under a period."""
-    return max(period_s, min(DEADLINE_PERIODS * period_s, watchdog_timeout_s - period_s))
+    """The deadline [s]: DEADLINE_PERIODS, but WATCHDOG_MARGIN_PERIODS before the loop watchdog
+    would trip (when the stream stops, the deadline tick is what beats it, and a busy machine may
+    start it late), and never under a period."""
+    return max(period_s, min(DEADLINE_PERIODS * period_s, watchdog_timeout_s - WATCHDOG_MARGIN_PERIODS * period_s))
 
 
 @dataclass

@@ -10,8 +10,11 @@ records (MCAP, H5's `/agent/tick`) give, per control tick:
 - `pose_to_setpoint_s`: from the moment the pose reached the agent process (stamped on the
   thread that received it: MAVSDK's callback thread, or NatNet's) to the moment MAVSDK took the
   velocity setpoint (stamped after its call returned). It spans the wake-up of the event loop,
-  the failsafe step, the law and the send; records without it (an older agent) fall back to
-  the upper bound `pose_age_s` + `compute_s`;
+  the failsafe step, the law and the send. Each pose counts once, at the first setpoint made
+  from it (`pose_fresh`): a tick at the deadline that reuses the last pose is not that pose's
+  latency again, and is counted in `ticks_on_deadline` instead, with its age in `pose_age_s`.
+  Records without it (an older agent) fall back to the upper bound `pose_age_s` + `compute_s`
+  over every tick;
 - `pose_age_s`: the pose's age at tick start (from its capture time), `compute_s`: tick start
   to after the record row was built;
 - `neighbour_age_s`: age of the oldest neighbour state used this tick (its sample time on our
@@ -334,8 +337,9 @@ def tick_arrays(flight: Flight, skip_s: float = 1.0) -> dict[str, np.ndarray]:
             for k in keys:
                 out[k].append(float(r[k]))
             measured = r.get("pose_to_setpoint_s")
-            out["pose_to_setpoint_s"].append(float(measured) if measured is not None
-                                             else float(r["pose_age_s"]) + float(r["compute_s"]))
+            if r.get("pose_fresh", True):   # each pose once, at the first setpoint made from it
+                out["pose_to_setpoint_s"].append(float(measured) if measured is not None
+                                                 else float(r["pose_age_s"]) + float(r["compute_s"]))
             out["on_deadline"].append(1.0 if r.get("trigger") == "deadline" else 0.0)
     return {k: np.asarray(v) for k, v in out.items()}
 

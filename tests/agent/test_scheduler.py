@@ -148,8 +148,9 @@ def test_lateness_is_measured_from_when_the_tick_was_due():
 
 
 def test_deadline_leaves_the_loop_watchdog_a_period_and_is_never_under_one():
-    assert deadline_for(P, 3 * P) == pytest.approx(2 * P)
-    assert deadline_for(P, 10 * P) == pytest.approx(2 * P)
+    assert deadline_for(P, 3 * P) == pytest.approx(1.5 * P)
+    assert deadline_for(P, 10 * P) == pytest.approx(1.5 * P)
+    assert deadline_for(P, 2.0 * P) == pytest.approx(P)
     assert deadline_for(P, 1.5 * P) == pytest.approx(P)
     with pytest.raises(ValueError):
         TickScheduler(P, 0.5 * P)

@@ -162,9 +162,11 @@ def test_pose_to_setpoint_is_the_measured_span_when_the_record_has_it():
     for aid, rows in fl.ticks.items():
         for k, r in enumerate(rows):
             r.update(pose_to_setpoint_s=0.0015, trigger="deadline" if k == 3 else "pose",
-                     late_s=0.03 if (aid == 1 and k == 10) else 0.0)
+                     late_s=0.03 if (aid == 1 and k == 10) else 0.0, pose_fresh=not (aid == 1 and k == 3))
+        rows[3]["pose_to_setpoint_s"] = 0.07     # agent 1 reuses its pose there: not a new latency
     a = tick_arrays(fl, skip_s=1.0)
-    assert np.allclose(a["pose_to_setpoint_s"], 0.0015)
+    assert a["pose_to_setpoint_s"].size == 199 and a["pose_to_setpoint_s"].max() == pytest.approx(0.07)
+    assert np.allclose(np.sort(a["pose_to_setpoint_s"])[:-1], 0.0015)   # agent 2's fresh one at k=3 counts
     assert a["on_deadline"].sum() == 2
     late, _overruns, ticks = missed_fraction(fl, skip_s=1.0)
     assert ticks == 200 and late == pytest.approx(1 / 200)   # agent 1's late start; agent 2's long interval is not
