@@ -14,11 +14,11 @@ run now:
   the number of ticks in any window stays within ``rate_hz`` x window + ``burst``;
 - a pose that comes when the ceiling does not allow a tick waits for it only briefly
   (``max_hold_periods``); otherwise it is passed over and the tick runs on the next pose (or on
-  the passed-over one, once the next is overdue). A
-  stream faster than the rate (the stub's and PX4's default position rate, Motive's 120-240 Hz)
-  would otherwise have each tick run on a pose that waited up to a stream period for the
-  ceiling: passing over keeps every tick on a pose that just arrived, at the cost of uneven
-  intervals, which the law does not mind (it is given the time);
+  the passed-over one, once the next is overdue). A stream faster than the rate (the stub's and
+  PX4's default position rate, Motive's 120-240 Hz) would otherwise have each tick run on a
+  pose that waited up to a stream period for the ceiling: passing over keeps every tick on a
+  pose that just arrived, at the cost of uneven intervals, which the law does not mind (it is
+  given the time);
 - the deadline: without a new pose for ``deadline_s`` after the last tick the step runs anyway on
   the last pose, so the watchdog, the failsafes (stale pose -> hold -> land) and systemd's
   watchdog keep being fed when the stream stops.
