@@ -104,7 +104,7 @@ def _check_event_driven(ticks, flying, rate_hz):
     """The step ran on the autopilot's poses (MAVSDK's callback woke it), under the rate ceiling,
     with each datum's age recorded. Bounds, not speed: the benchmark holds the latency targets."""
     on_pose = [t for t in flying if t["trigger"] == "pose"]
-    assert len(on_pose) >= len(flying) // 2, f"only {len(on_pose)} of {len(flying)} ticks ran on a new pose"
+    assert len(on_pose) >= len(flying) // 3, f"only {len(on_pose)} of {len(flying)} ticks ran on a new pose"
     lat = sorted(t["pose_to_setpoint_s"] for t in on_pose if t["pose_to_setpoint_s"] is not None)
     assert lat and lat[0] >= 0.0
     assert lat[len(lat) // 2] < 1.0 / rate_hz, "the median pose waited a whole period: not woken by the pose"

@@ -221,7 +221,7 @@ def test_a_threaded_slow_source_wakes_the_loop_and_the_deadline_keeps_it_going_w
     async def main():
         wake = PoseWakeup()
         wake.attach(asyncio.get_running_loop())
-        sched = TickScheduler(P, 2 * P)
+        sched = TickScheduler(P, 4 * P)                     # the deadline is beyond the pose interval
         src = ThreadedPoses(wake.notify, 8.0).start()       # below the ceiling: each pose ticks
         try:
             with_poses = await _run_loop(sched, wake, 1.5)
@@ -238,8 +238,8 @@ def test_a_threaded_slow_source_wakes_the_loop_and_the_deadline_keeps_it_going_w
     assert lat[len(lat) // 2] < P                                # woken by the pose, not a timer
     assert all(trig == DEADLINE for _, trig, _ in without[1:])
     gaps = np.diff([t for t, *_ in without])
-    assert len(without) >= 5                                     # it keeps ticking (1.5 s / 0.1 s)
-    assert gaps.min() >= 2 * P - 0.003                           # at the deadline, not faster
+    assert len(without) >= 4                                     # it keeps ticking (1.5 s / 0.2 s)
+    assert gaps.min() >= 4 * P - 0.003                           # at the deadline, not faster
 
 
 def test_notify_from_the_loop_thread_and_before_attach():
