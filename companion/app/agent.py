@@ -254,8 +254,10 @@ class Agent:
         self._install_signals(loop)
         self.wakeup.attach(loop)
         listen = getattr(self.pose, "listen", None)
-        if listen is not None:   # a source without it is read at the deadline
+        if listen is not None:
             listen(self.wakeup.notify)
+        else:   # a source that cannot say when a pose is new is read once a period, as a timer would
+            self.scheduler = TickScheduler(self.cfg.period_s, self.cfg.period_s)
         try:
             self.mesh.open()
             self.pose.open()
