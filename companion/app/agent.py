@@ -198,7 +198,11 @@ class Agent:
 
         self._NeighbourObs = NeighbourObs
         params = self.scenario.control_params(agent=self.cfg.slot)
-        self.controller = AgentController(params, self.scenario.formation_offsets(), self.cfg.slot)
+        # the command history of the delay compensation must hold ticks at up to twice the
+        # ceiling (a passed-over pose ticks at once)
+        self.controller = AgentController(params, self.scenario.formation_offsets(), self.cfg.slot,
+                                          min_period_s=0.5 * self.cfg.period_s)
+        self.margins = self.scenario.delay_margins(period_s=self.cfg.period_s)
         self.sensing = Sensing(self.scenario, float(params.kappa))
         self.supervisor = FailsafeSupervisor.from_settings(self.cfg.failsafe)
         self.phase = Phase.CONNECTING
@@ -413,6 +417,11 @@ class Agent:
                 return 0
             await asyncio.sleep(0.05)
 
+        problem = self._latency_problem()
+        if problem is not None:
+            self.say(f"not arming: {problem}", logging.ERROR)
+            return 1
+
         self.phase = Phase.TAKEOFF
         self.notifier.status("arming and taking off")
         await f.arm()
@@ -449,6 +458,14 @@ class Agent:
             self.say(f"not commanding any more ({reason}); the vehicle is the pilot's", logging.WARNING)
             return 1
         return await self._finish(code, reason)
+
+    def _latency_problem(self) -> str | None:
+        """The latency this drone flies with, configured (flight.latency_s) or measured now (the
+        pose's age), against the delay margin of the law that flies; None when it fits."""
+        pose = self.pose.latest()
+        measured = pose.age_s(time.monotonic()) if pose is not None else 0.0
+        latency = max(self.cfg.latency_s or 0.0, measured)
+        return self.margins.problem(latency)
 
     async def _unless_ended(self, coro):
         """Run ``coro`` unless SIGTERM / land arrives first (then cancel it and return None).
@@ -560,6 +577,9 @@ class Agent:
                 f"max tick {self.stats.max_compute_s * 1e3:.1f} ms, "
                 f"{len(self.mesh.peers(now)) if self.phase is not Phase.CONNECTING else 0} neighbours")
         text += f"; pose age {_p50_max_ms(w.pose_age.summary())}"
+        delay = self.controller.delay_estimate()
+        if delay is not None:
+            text += f", dead time {delay[0] * 1e3:.0f} ms, lag {delay[1] * 1e3:.0f} ms (measured)"
         if w.neighbour_age.summary() is not None:
             text += f", neighbour age {_p50_max_ms(w.neighbour_age.summary())}"
         if w.dropped:
@@ -735,12 +755,29 @@ class Agent:
         J = self.sensing.J(p2)
         obs_pos, obs_ids = self.sensing.obstacles_near(p2, self.pose.obstacles())
         peers = view.peers
+        compensated = self.controller.params.compensation.enabled
+        # The gradient pairs each neighbour's signal with where it was sampled; with delay
+        # compensation, formation and safety use the neighbour's own prediction instead (moved
+        # on by the law over the message's age); without it, the position carried to now.
+        sampled = [p.sampled_position if p.sampled_position is not None else p.position for p in peers]
         nb = self._NeighbourObs(
-            positions=np.asarray([p.position for p in peers], dtype=float).reshape(-1, 2),
+            positions=np.asarray(sampled if compensated else [p.position for p in peers],
+                                 dtype=float).reshape(-1, 2),
             signal=np.asarray([p.signal for p in peers], dtype=float),
             slots=np.asarray([p.slot for p in peers], dtype=int),
         )
-        return self.controller.step(self._mission_time(view.now), p2, J, nb, obs_pos, obs_ids)
+        if compensated and peers:
+            nb = self._NeighbourObs(
+                positions=nb.positions, signal=nb.signal, slots=nb.slots,
+                predicted=np.asarray([p.predicted if p.predicted is not None else s
+                                      for p, s in zip(peers, sampled)], dtype=float).reshape(-1, 2),
+                v_cmd=np.asarray([p.v_cmd if p.v_cmd is not None else (0.0, 0.0) for p in peers],
+                                 dtype=float).reshape(-1, 2),
+                age_s=np.asarray([p.age_s for p in peers], dtype=float))
+        vel = view.pose.velocity if view.pose.velocity is not None else self.flight.telemetry.velocity
+        measured = None if vel is None else np.asarray(vel, dtype=float)[:2]
+        return self.controller.step(self._mission_time(view.now), p2, J, nb, obs_pos, obs_ids,
+                                    measured_velocity=measured if view.pose_fresh else None)
 
     def _mission_time(self, now: float) -> float:
         return now - (self.mission_t0 or now)
@@ -772,6 +809,9 @@ class Agent:
             "neighbour_horizon_s": max((p.horizon_s for p in view.peers), default=0.0),
             "neighbours_dropped": dict(view.dropped),
             "pose_age_s": view.pose_age_s,
+            "delay_estimate_s": cmd.delay_s if cmd is not None else None,
+            "lag_estimate_s": cmd.lag_s if cmd is not None else None,
+            "predicted": list(cmd.predicted) if cmd is not None and cmd.predicted is not None else None,
             "pose_to_setpoint_s": (result.setpoint_t - pose.t_rx
                                    if result.setpoint_t is not None and pose is not None else None),
             "pose_fresh": view.pose_fresh,
@@ -793,7 +833,7 @@ class Agent:
         cmd = result.cmd if result is not None else None
         J = cmd.J if cmd is not None else self.sensing.J(pose.position[:2])
         vel = self.flight.telemetry.velocity
-        predicted = getattr(cmd, "predicted_position", None) if cmd is not None else None
+        predicted = cmd.predicted if cmd is not None else None
         self.mesh.publish(OwnState(
             agent_id=self.cfg.agent_id, slot=self.cfg.slot, position=np.asarray(pose.position, dtype=float),
             velocity=np.asarray(vel if vel is not None else np.zeros(3), dtype=float),

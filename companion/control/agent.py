@@ -130,6 +130,13 @@ class AgentController:
         self._mask[at, 0] = 1.0
         self._slots_index = at
 
+    def delay_estimate(self) -> tuple[float, float] | None:
+        """(dead time, velocity lag) [s] the delay compensation uses now; None when it is off."""
+        pred = self._state.predictor
+        if pred is None:
+            return None
+        return float(pred.delay_s[0]), float(pred.lag_s[0])
+
     @property
     def mode_table(self) -> dict[int, tuple[int, float, float]]:
         """Copy of the obstacle table: id -> (mode, cos, sin of the box frame)."""
