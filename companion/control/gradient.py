@@ -14,34 +14,47 @@ import numpy as np
 from companion.control.layout import sum_items
 
 
+#: The order of the least-squares moments in S (5, *b): R^T R = [[Sxx, Sxy], [Sxy, Syy]] and
+#: R^T b = [Sxb, Syb], with R's rows (dx, dy) = r_j - r_i and b's values db = J_j - J_i ([7]).
+MOMENTS = ("Sxx", "Sxy", "Syy", "Sxb", "Syb")
+
+
 def ls_moments(rows: np.ndarray, weight: np.ndarray, nbatch: int) -> np.ndarray:
-    """Sums of least-squares rows. rows: (3, K, *b) = (r_j - r_i [m] x, y, J_j - J_i);
-    weight: (K, *b) (or broadcastable) 1 for a row that exists, 0 for padding. Returns S
-    (5, *b): a, b, c, p, q with R^T R = [[a, b], [b, c]] and R^T b = [p, q]."""
-    wxy = rows[:2] * weight  # (wx, wy) = (dx w, dy w)
-    wx, wy = wxy[0], wxy[1]
-    prod = np.empty((5,) + wx.shape)  # wx = dx * weight already has the broadcast shape
-    np.multiply(wx, rows[0:2], out=prod[0:2])  # wx dx, wx dy
-    np.multiply(wy, rows[1], out=prod[2])  # wy dy
-    np.multiply(wxy, rows[2], out=prod[3:5])  # wx db, wy db
-    return sum_items(prod, nbatch)
+    """The sums R^T R and R^T b of [8] over the least-squares rows, as S (5, *b) in the order
+    of ``MOMENTS``. rows: (3, K, *b) = (dx, dy [m], db), one row of [7] each; weight: (K, *b)
+    (or broadcastable) 1 for a row that exists, 0 for padding. The moments of two sets of rows
+    add up (neighbours + own memory)."""
+    dx, dy, db = rows[0], rows[1], rows[2]
+    wx = dx * weight
+    wy = dy * weight
+    products = np.stack([wx * dx,   # Sxx
+                         wx * dy,   # Sxy
+                         wy * dy,   # Syy
+                         wx * db,   # Sxb
+                         wy * db])  # Syb
+    return sum_items(products, nbatch)
+
+
+def smallest_eigenvalue(Sxx, Sxy, Syy):
+    """Smallest eigenvalue of the symmetric 2x2 R^T R = [[Sxx, Sxy], [Sxy, Syy]] [m^2]."""
+    half_diff = 0.5 * (Sxx - Syy)
+    return 0.5 * (Sxx + Syy) - np.sqrt(half_diff * half_diff + Sxy * Sxy)
 
 
 def solve_moments(S: np.ndarray, degeneracy_tol: float):
-    """[8] g = (R^T R)^-1 R^T b from the sums, with the indicator I of [13]: valid where the
-    smallest eigenvalue of R^T R exceeds ``degeneracy_tol`` [m^2] (fewer than d + 1 = 3
-    independent points, or collinear ones, are degenerate; the test is on the eigenvalue, not on
-    an exact zero determinant). Invalid elements give g = 0. Returns (g (2, *b), valid (*b))."""
-    a, b, c, p, q = S[0], S[1], S[2], S[3], S[4]
-    half_diff = 0.5 * (a - c)
-    bb = b * b
-    lam_min = 0.5 * (a + c) - np.sqrt(half_diff * half_diff + bb)
-    valid = lam_min > degeneracy_tol
-    det = a * c - bb
-    inv = valid / np.where(valid, det, 1.0)
-    # (c p - b q, a q - b p) with the pairs as views: S[2::-2] = (c, a), S[3:5] = (p, q),
-    # S[4:2:-1] = (q, p)
-    g = (S[2::-2] * S[3:5] - b * S[4:2:-1]) * inv
+    """[8] g = (R^T R)^-1 R^T b from the moments S (``MOMENTS``), with the indicator I of [13]:
+    valid where the smallest eigenvalue of R^T R exceeds ``degeneracy_tol`` [m^2] (fewer than
+    d + 1 = 3 independent points, or collinear ones, are degenerate; the test is on the
+    eigenvalue, not on an exact zero determinant). Invalid elements give g = 0.
+    Returns (g (2, *b), valid (*b))."""
+    Sxx, Sxy, Syy, Sxb, Syb = S[0], S[1], S[2], S[3], S[4]
+    valid = smallest_eigenvalue(Sxx, Sxy, Syy) > degeneracy_tol
+    # the explicit inverse of the 2x2: (R^T R)^-1 = [[Syy, -Sxy], [-Sxy, Sxx]] / det
+    det = Sxx * Syy - Sxy * Sxy
+    inv_det = valid / np.where(valid, det, 1.0)  # 1/det where valid, else 0: g = 0 (I = 0)
+    gx = (Syy * Sxb - Sxy * Syb) * inv_det
+    gy = (Sxx * Syb - Sxy * Sxb) * inv_det
+    g = np.stack([gx, gy])
     # A finite but absurd signal (|J| ~ 1e300) could still overflow: never hand on a non-finite.
     # (The sum is finite whenever every element is: one reduction instead of two; a sum that
     # overflows only sends finite g through the exact check below, which keeps it.)

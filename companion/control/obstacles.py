@@ -1,6 +1,6 @@
 """Hybrid obstacle avoidance (2.3, 2.3.4, 2.4): the rotated virtual box, the two modes and
 their barrier sets, the jump map [12] with hysteresis, the barrier values (Table 1, [17]), the
-augmented signal J_q of algorithm 1 and the local repulsion of algorithm 2.
+augmented signal J_q of algorithm 1 and the local repulsion of algorithm 2 ([18], [19]).
 
 Geometry, in the box frame of one obstacle (x' toward the target as estimated at detection,
 y' to its left; origin at the obstacle point c):
@@ -11,7 +11,8 @@ y' to its left; origin at the obstacle point c):
 - x_end is where the segment must stop so that B is still 0 everywhere on the detection
   circle (DESIGN trap (b)): |(x_end, h)| = kappa - sqrt(rho).
 
-Layout: obstacles axis leading (M, *b), batch trailing (``companion.control.layout``).
+Layout: obstacles axis leading (M, *b), batch trailing (``companion.control.layout``). Where a
+quantity exists once per mode it is stacked (2, M, *b): index 0 is mode 1, index 1 is mode 2.
 """
 
 from __future__ import annotations
@@ -44,93 +45,71 @@ def sensed(rel, kappa: float) -> np.ndarray:
 def detection_frame(rel, g, gvalid):
     """2.3.4: box frame (cos, sin) (2, M, *b) of x' at detection: the direction of the gradient
     estimate g (2, *b) when valid and non-zero, else the direction from the agent to the
-    obstacle (-rel), else +x."""
-    gn = np.hypot(g[0], g[1])
-    use_g = gvalid & (gn > 0.0)
-    pn = np.hypot(rel[0], rel[1])
-    to_obs = -rel / np.where(pn > 0.0, pn, 1.0)
-    to_obs[0] = np.where(pn > 0.0, to_obs[0], 1.0)
-    g_unit = g / np.where(use_g, gn, 1.0)
-    return np.where(use_g, g_unit[:, None], to_obs)
+    obstacle (-rel), else +x (the agent sits on the obstacle point)."""
+    g_norm = np.hypot(g[0], g[1])
+    use_gradient = gvalid & (g_norm > 0.0)
+    g_unit = g / np.where(use_gradient, g_norm, 1.0)
+    dist = np.hypot(rel[0], rel[1])
+    away = dist > 0.0
+    to_obstacle = -rel / np.where(away, dist, 1.0)
+    to_obstacle[0] = np.where(away, to_obstacle[0], 1.0)
+    return np.where(use_gradient, g_unit[:, None], to_obstacle)
+
+
+def unit_frames(shape) -> np.ndarray:
+    """Box frames (cos, sin) = (1, 0) of the given shape (2, M, *b): what an empty entry holds."""
+    frames = np.zeros(shape)
+    frames[0] = 1.0
+    return frames
 
 
 @dataclass
 class BoxGeometry:
-    """Per obstacle (M, *b), in the box frame: u, w = agent's coordinates (x', y'); z (2, M, *b)
-    squared distance to the barrier set of mode 1 and mode 2; valid (2, M, *b) r in O_1, O_2;
-    in_box; seg (2, M, *b): the nearest barrier point is on the mode's edge segment."""
+    """The agent against one obstacle's box (M, *b), in the box frame (2.3.4).
+
+    u, w: the agent's coordinates (x', y'); du, dw: its distance components to the box,
+    max(|u| - h, 0) and max(|w| - h, 0); in_box: inside the keep-out box.
+    su (M, *b): u minus its nearest point on the segments' span [x_end, -h];
+    sw (2, M, *b): w minus the segment's y' (mode 1: w - h, mode 2: w + h).
+    z (2, M, *b): squared distance to the barrier set of mode 1, mode 2 (the z of Table 1);
+    seg (2, M, *b): that nearest barrier point lies on the mode's edge segment;
+    valid (2, M, *b): r in O_1, r in O_2.
+    """
 
     u: np.ndarray
     w: np.ndarray
-    z: np.ndarray
-    valid: np.ndarray
+    du: np.ndarray
+    dw: np.ndarray
     in_box: np.ndarray
+    su: np.ndarray
+    sw: np.ndarray
+    z: np.ndarray
     seg: np.ndarray
-    eu: np.ndarray  # u minus its projection on the segments' span
-    ew: np.ndarray  # (2, M, *b): w - h, w + h
-    # (u, w) stacked (2, M, *b), their absolute values, and (|u| - h, |w| - h) clipped at 0:
-    # the box's distance components (kept for algorithm 2's repulsion)
-    uw: np.ndarray = None
-    auw: np.ndarray = None
-    d: np.ndarray = None
+    valid: np.ndarray
 
 
 def box_geometry(rel, frame, h: float, x_end: float) -> BoxGeometry:
-    """Distances from the agent (rel = r - c) to both modes' barrier sets in box frame ``frame``.
-    (u and w share their products, and x, y pairs are stacked: fewer numpy calls, same numbers.)"""
-    p = frame * rel[0]  # (cs r0, sn r0)
-    q = frame * rel[1]  # (cs r1, sn r1)
-    uw = np.empty(p.shape)
-    u, w = uw[0], uw[1]
-    np.add(p[0], q[1], out=u)  # u = cs r0 + sn r1
-    np.subtract(q[0], p[1], out=w)  # w = cs r1 - sn r0
-    auw = np.abs(uw)
-    d = np.maximum(auw - h, 0.0)
-    dd = d * d
-    z_box = dd[0] + dd[1]
-    inside = auw <= h
-    in_box = inside[0] & inside[1]
-    # the edge segments y' = +h (mode 1) and y' = -h (mode 2), x' in [x_end, -h]
-    eu = u - np.minimum(np.maximum(u, x_end), -h)
-    ew = w - _plus_minus(h, w.ndim)  # w - h, w - (-h) = w + h exactly
-    z_seg = eu * eu + ew * ew
+    """Distances from the agent (rel = r - c, world) to both modes' barrier sets, in the box
+    frame ``frame`` (cos, sin) of each obstacle (2.3.4)."""
+    cos, sin = frame[0], frame[1]
+    u = cos * rel[0] + sin * rel[1]
+    w = cos * rel[1] - sin * rel[0]
+    # the box [-h, h]^2
+    du = np.maximum(np.abs(u) - h, 0.0)
+    dw = np.maximum(np.abs(w) - h, 0.0)
+    z_box = du * du + dw * dw
+    in_box = (np.abs(u) <= h) & (np.abs(w) <= h)
+    # the edge segments: y' = +h (mode 1) and y' = -h (mode 2), both x' in [x_end, -h]
+    su = u - np.minimum(np.maximum(u, x_end), -h)
+    sw = np.stack([w - h, w + h])
+    z_seg = su * su + sw * sw
     seg = z_seg < z_box
     z = np.where(seg, z_seg, z_box)
+    # where each mode may be active
     behind = u < -h
-    valid = np.empty((2,) + u.shape, bool)
-    np.greater(w, h, out=valid[0])
-    np.less(w, -h, out=valid[1])
-    valid &= behind
-    np.logical_not(valid, out=valid)
-    return BoxGeometry(u=u, w=w, z=z, valid=valid, in_box=in_box, seg=seg, eu=eu, ew=ew, uw=uw,
-                       auw=auw, d=d)
-
-
-_PAIRS: dict = {}  # (a, b, dtype, ndim) -> read-only constant
-
-
-def _pair(a, b, dtype, ndim: int) -> np.ndarray:
-    """Read-only (a, b) shaped (2, 1, ..., 1) to broadcast against (2, *shape) of ``ndim``
-    trailing axes; cached (they are built every tick otherwise)."""
-    key = (a, b, dtype, ndim)
-    c = _PAIRS.get(key)
-    if c is None:
-        if len(_PAIRS) > 64:
-            _PAIRS.clear()
-        c = np.array([a, b], dtype=dtype).reshape((2,) + (1,) * ndim)
-        c.flags.writeable = False
-        _PAIRS[key] = c
-    return c
-
-
-def _minus_plus(ndim: int) -> np.ndarray:
-    """(-1, +1) shaped (2, 1, ..., 1)."""
-    return _plus_minus(-1.0, ndim)
-
-
-def _plus_minus(h: float, ndim: int) -> np.ndarray:
-    """(h, -h) shaped (2, 1, ..., 1) to broadcast against (2, *shape) of ``ndim`` trailing axes."""
-    return _pair(h, -h, float, ndim)
+    valid = np.stack([~(behind & (w > h)), ~(behind & (w < -h))])
+    return BoxGeometry(u=u, w=w, du=du, dw=dw, in_box=in_box, su=su, sw=sw, z=z, seg=seg,
+                       valid=valid)
 
 
 def jump_map(mode, is_sensed, valid, Jq, mu: float):
@@ -140,22 +119,21 @@ def jump_map(mode, is_sensed, valid, Jq, mu: float):
     - q in {1, 2}: 3 - q if r in O_{3-q} and |J_{3-q}| < mu |J_q| (hysteresis: the other mode
       must be clearly cheaper; strict, so that J = 0 with no barrier never toggles);
     - otherwise q.
-    valid (2, M, *b): r in O_1, r in O_2; Jq (2, M, *b): J augmented with this obstacle's barrier
-    in mode 1, mode 2.
+    mode (M, *b) int8; valid (2, M, *b): r in O_1, r in O_2; Jq (2, M, *b): J augmented with
+    this obstacle's barrier in mode 1, mode 2. Returns the new modes (M, *b) int8.
     """
-    a = np.abs(Jq)
-    # both directions at once, stacked: [0] is 1 -> 2, [1] is 2 -> 1
-    # (a[1] < mu a[0] and r in O_2 ; a[0] < mu a[1] and r in O_1)
-    switch = (a[::-1] < mu * a) & valid[::-1]
-    switch = switch & (mode == _pair(1, 2, np.int8, mode.ndim))
-    out = mode + switch[0].view(np.int8) - switch[1].view(np.int8)  # 1 -> 2 is +1, 2 -> 1 is -1
-    new = mode == 0
-    if np.count_nonzero(new):
-        out = np.where(new, 2 - valid[0].view(np.int8), out)  # new: 1 if in O_1 else 2
-    is_sensed = np.asarray(is_sensed)
-    if is_sensed.dtype == bool:
-        is_sensed = is_sensed.view(np.int8)  # int8 * int8: no casting loop, same values
-    return (out * is_sensed).astype(np.int8, copy=False)
+    in_o1, in_o2 = valid[0], valid[1]
+    cost1, cost2 = np.abs(Jq[0]), np.abs(Jq[1])
+    one_to_two = (mode == 1) & in_o2 & (cost2 < mu * cost1)
+    two_to_one = (mode == 2) & in_o1 & (cost1 < mu * cost2)
+    new = np.where(one_to_two, 2, np.where(two_to_one, 1, mode))
+    new = np.where(mode == 0, np.where(in_o1, 1, 2), new)
+    return np.where(is_sensed, new, 0).astype(np.int8, copy=False)
+
+
+def active_barrier(B_modes, mode):
+    """B_k of each entry's active mode (M, *b), 0 for no entry; B_modes (2, M, *b)."""
+    return B_modes[0] * (mode == 1) + B_modes[1] * (mode == 2)
 
 
 def smooth_saturation(b, limit: float):
@@ -163,6 +141,48 @@ def smooth_saturation(b, limit: float):
     to lag behind, Figure 48)."""
     r = b / limit
     return b / np.sqrt(1.0 + r * r)
+
+
+def barrier_normal(geo: BoxGeometry, mode):
+    """[18]'s direction n (2, M, *b), box frame: the unit vector from the nearest point of the
+    active mode's barrier set to the agent (away from the set). Inside the box the agent
+    leaves by the nearest face."""
+    mode1 = mode == 1
+    on_segment = np.where(mode1, geo.seg[0], geo.seg[1])
+    sign_u = np.where(geo.u >= 0.0, 1.0, -1.0)
+    sign_w = np.where(geo.w >= 0.0, 1.0, -1.0)
+    u_face = np.abs(geo.u) >= np.abs(geo.w)
+    box_u = sign_u * np.where(geo.in_box, u_face, geo.du)
+    box_w = sign_w * np.where(geo.in_box, ~u_face, geo.dw)
+    seg_w = np.where(mode1, geo.sw[0], geo.sw[1])
+    vu = np.where(on_segment, geo.su, box_u)
+    vw = np.where(on_segment, seg_w, box_w)
+    length = np.hypot(vu, vw)
+    length = length + (length == 0.0)  # on the set itself: v = 0, keep it finite
+    return np.stack([vu / length, vw / length])
+
+
+def repulsion(B, geo: BoxGeometry, mode, frame, limit: float, tangential_gain: float, nbatch: int):
+    """Algorithm 2's eta (2, *b) [m/s, world] ([18], [19]), summed over the obstacles:
+    S(|B_k|) (n_k + tangential_gain t_k) per entry, with
+
+    - n the unit vector from the nearest barrier point to the agent ([18] with the sign the
+      right way round);
+    - t = n turned +90 deg for mode 1 (round the box counter-clockwise, by -y') and -90 deg
+      for mode 2 (clockwise, by +y'): the mode decides the side (DESIGN trap (a)). Behind the
+      box t points to the mode's side, beside it forward, and the terms of two obstacles
+      flanking a gap add up along the gap;
+    - S a smooth saturation at ``limit`` [m/s] (Figure 48: not bang-bang).
+    """
+    n = barrier_normal(geo, mode)
+    turn = np.where(mode == 1, 1.0, -1.0)
+    tu, tw = -turn * n[1], turn * n[0]
+    magnitude = smooth_saturation(-B, limit)
+    lu = magnitude * (n[0] + tangential_gain * tu)  # box frame
+    lw = magnitude * (n[1] + tangential_gain * tw)
+    cos, sin = frame[0], frame[1]
+    world = np.stack([cos * lu - sin * lw, sin * lu + cos * lw])
+    return sum_items(world, nbatch)
 
 
 @dataclass
@@ -178,12 +198,6 @@ class AvoidanceResult:
     eta: np.ndarray  # algorithm 2's repulsion (2, *b) [m/s], world frame
 
 
-def _unit_frames(shape):
-    f = np.zeros(shape)
-    f[0] = 1.0
-    return f
-
-
 def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barrier,
           scale_by_signal: bool, repulsion_limit: float, tangential_gain: float,
           want_repulsion: bool) -> AvoidanceResult:
@@ -192,70 +206,32 @@ def avoid(rel, mode, frame, J, g_prev, gvalid_prev, *, kappa, h, mu, x_end, barr
     rel: r - c per obstacle (2, M, *b) [m, world]; mode (M, *b), frame (2, M, *b): the entries
     from the previous tick (mode 0: no entry yet); J: raw measured signal (*b); g_prev (2, *b),
     gvalid_prev (*b): the agent's latest gradient estimate (frame at detection, 2.3.4).
-    barrier: ``make_barrier(...)``; scale_by_signal: apply [17] (algorithm 1).
-    Algorithm 2's repulsion, per obstacle: S(|B|) (n + tangential_gain t), n the unit vector
-    from the nearest barrier point to the agent ([18] with the sign the right way), t = n turned
-    by +90 deg (mode 1) or -90 deg (mode 2), so that the mode decides the side (DESIGN trap (a))
-    and the agent slides round the box the mode's way; S a smooth saturation at
-    ``repulsion_limit`` [m/s] (Figure 48: not bang-bang).
+    barrier: ``make_barrier(...)``; scale_by_signal: apply [17] (algorithm 1);
+    want_repulsion: compute eta (algorithm 2), see ``repulsion``.
     """
     nbatch = J.ndim
-    is_sensed = sensed(rel, kappa) if mode.shape[0] else None  # no obstacle: nothing to sense
-    if is_sensed is None or not np.count_nonzero(is_sensed):  # nothing in view anywhere: every entry is deleted, nothing to do
-        z = np.zeros(mode.shape)
-        return AvoidanceResult(mode=np.zeros(mode.shape, np.int8), frame=_unit_frames(frame.shape),
-                               barrier=z, in_box=np.zeros(mode.shape, bool),
+    is_sensed = sensed(rel, kappa)
+    if not np.count_nonzero(is_sensed):  # nothing in view anywhere: every entry is deleted
+        return AvoidanceResult(mode=np.zeros(mode.shape, np.int8), frame=unit_frames(frame.shape),
+                               barrier=np.zeros(mode.shape), in_box=np.zeros(mode.shape, bool),
                                barrier_sum=np.zeros(J.shape), avoiding=np.zeros(J.shape, bool),
                                eta=np.zeros((2,) + J.shape))
     is_new = is_sensed & (mode == 0)
     if np.count_nonzero(is_new):
         frame = np.where(is_new, detection_frame(rel, g_prev, gvalid_prev), frame)
     geo = box_geometry(rel, frame, h, x_end)
-    B12 = barrier(geo.z, J if scale_by_signal else None)  # (2, M, *b)
-    new_mode = jump_map(mode, is_sensed, geo.valid, J + B12, mu)
-    in_mode = new_mode == _pair(1, 2, np.int8, new_mode.ndim)  # (mode 1, mode 2)
-    m1 = in_mode[0]
-    B12m = B12 * in_mode
-    B = B12m[0] + B12m[1]  # exact: one factor is 1, the other 0
-    b_sum = sum_items(B, nbatch)
+    B_modes = barrier(geo.z, J if scale_by_signal else None)  # Table 1 / [17], both modes
+    new_mode = jump_map(mode, is_sensed, geo.valid, J + B_modes, mu)
+    B = active_barrier(B_modes, new_mode)
+    barrier_sum = sum_items(B, nbatch)
     # any B_k != 0: every B_k is in [-cap, 0], so their sum is < 0 exactly when one of them is
-    avoiding = b_sum < 0.0
-    if want_repulsion and B.shape[0] and np.count_nonzero(avoiding):
-        m2 = ~m1
-        seg = np.where(m1, geo.seg[0], geo.seg[1])
-        # vector v = (vu, vw) from the nearest barrier point to the agent, box frame; x and y
-        # stacked on the first axis, so that each line below is one numpy call for both
-        uw, auw = geo.uw, geo.auw
-        s = np.where(uw >= 0.0, 1.0, -1.0)  # sign of u, w
-        face = np.empty(auw.shape, bool)  # inside the box: leave by the nearest face
-        np.greater_equal(auw[0], auw[1], out=face[0])
-        np.logical_not(face[0], out=face[1])
-        b = s * np.where(geo.in_box, face, geo.d)  # nearest point of the box (su * face_u, ...)
-        v = np.empty(b.shape)
-        v[0] = geo.eu
-        np.add(geo.ew[0], 2.0 * h * m2, out=v[1])  # w - h + 2 h m2: mode 1's segment at y' = +h, mode 2's at -h
-        v = np.where(seg, v, b)
-        vn = np.hypot(v[0], v[1])
-        vn = vn + (vn == 0.0)
-        n = v / vn  # (nu, nw)
-        mag = smooth_saturation(-B, repulsion_limit)
-        # tangential: n turned +90 deg for mode 1 (round the box counter-clockwise, by -y'),
-        # -90 deg for mode 2 (clockwise, by +y'): behind the box it points to the mode's side,
-        # beside it forward, and the terms of two obstacles flanking a gap add up along the gap.
-        tg = tangential_gain * (1.0 - 2.0 * m2)
-        # (lu, lw) = mag (nu - tg nw, nw + tg nu); a - b is a + (-b) exactly
-        l = mag * (n + (tg * n[::-1]) * _minus_plus(n.ndim - 1))
-        # world frame: (cs lu - sn lw, sn lu + cs lw), summed over the obstacles
-        pl = frame * l[0]  # (cs lu, sn lu)
-        ql = frame * l[1]  # (cs lw, sn lw)
-        e = np.empty(pl.shape)
-        np.subtract(pl[0], ql[1], out=e[0])
-        np.add(pl[1], ql[0], out=e[1])
-        eta = sum_items(e, nbatch)
+    avoiding = barrier_sum < 0.0
+    if want_repulsion and np.count_nonzero(avoiding):
+        eta = repulsion(B, geo, new_mode, frame, repulsion_limit, tangential_gain, nbatch)
     else:
         eta = np.zeros((2,) + J.shape)
-    keep = new_mode != 0
-    if np.count_nonzero(keep) != keep.size:  # deleted entries get the unit frame back
-        frame = np.where(keep, frame, _pair(1.0, 0.0, float, frame.ndim - 1))
-    return AvoidanceResult(mode=new_mode, frame=frame, barrier=B, in_box=geo.in_box & keep,
-                           barrier_sum=b_sum, avoiding=avoiding, eta=eta)
+    kept = new_mode != 0
+    if np.count_nonzero(kept) != kept.size:  # deleted entries get the unit frame back
+        frame = np.where(kept, frame, unit_frames(frame.shape))
+    return AvoidanceResult(mode=new_mode, frame=frame, barrier=B, in_box=geo.in_box & kept,
+                           barrier_sum=barrier_sum, avoiding=avoiding, eta=eta)
