@@ -3,15 +3,14 @@
 `companion bench` (or `scripts/bench`, which also regenerates the README table) runs every
 benchmark in this package and writes one JSON file. These are benchmarks, not tests: nothing
 here asserts a time. Each number carries its unit and, where it was repeated, its median and
-percentiles, because the machines we run on are shared and noisy. Comparisons that matter
-(batched against one at a time, ours against a plain reference) are measured side by side,
-interleaved in one run, so that the ratio is not an artefact of the machine's mood.
+percentiles, because the machines we run on are shared and noisy. The comparison that matters
+(batched against one agent at a time) is measured side by side, interleaved in one run, so
+that the ratio is not an artefact of the machine's mood.
 
 Modules, one benchmark each:
 
-- `control_tick`: one `AgentController.step` (issue 5, item 1).
-- `batched_sim`: Monte Carlo trials per second, against one-at-a-time stepping and against
-  `reference_law`, a plain batched numpy implementation of the same law (item 2).
-- `flight`: a virtual swarm in SITL: end-to-end latency, scale, footprint (items 3-5).
-- `mesh_traffic`: size and rate of state messages, all-to-all against range-limited (item 5).
+- `control_tick`: one `AgentController.step`.
+- `batched_sim`: Monte Carlo trials per second, against one-at-a-time stepping.
+- `flight`: a virtual swarm in SITL: end-to-end latency, scale, footprint.
+- `mesh_traffic`: size and rate of state messages, all-to-all against range-limited.
 """
