@@ -100,47 +100,66 @@ def noncollision_terms_v2(rel, v, danger_zone: float, safety_radius: float, gain
     return np.where(inside, -2.0 * v_k, np.where(near, k * rel / ds, 0.0))
 
 
+def product_items(x: np.ndarray, nbatch: int) -> np.ndarray:
+    """Product over the item axis (the one before the last ``nbatch`` axes), k = 0, 1, ... in
+    order, so that a batch of one and a batch of trials round alike (as ``sum_items``)."""
+    axis = x.ndim - nbatch - 1
+    return np.multiply.accumulate(x, axis=axis).take(-1, axis=axis)
+
+
+def safety_suite_v1(params, pos, v, nb_rel, nb_mask, nbatch: int, boundary, on):
+    """3.2.1.3, version 1: each axis' boundary factor scales that velocity component, then
+    every heard neighbour's non-collision factor scales the whole velocity."""
+    if boundary is not None:
+        scale = np.stack([boundary_scale_v1(pos[axis], v[axis], boundary[axis][0],
+                                            boundary[axis][1], params.boundary_margin[axis])
+                          for axis in (0, 1)])
+        if on is not None:
+            scale = np.where(on, scale, 1.0)
+        v = scale * v
+    if params.noncollision and nb_rel.shape[1]:
+        dist = np.hypot(nb_rel[0], nb_rel[1])
+        f = noncollision_scale_v1(dist, params.danger_zone, params.safety_radius)
+        f = np.where(nb_mask > 0, f, 1.0)  # a slot not heard does not scale
+        v = v * product_items(f, nbatch)
+    return v
+
+
+def safety_suite_v2(params, pos, v, nb_rel, nb_mask, nbatch: int, boundary, on):
+    """3.2.2.3, version 2: v + the non-collision terms of every heard neighbour ([23]) + the
+    boundary terms of both bounds of each axis ([20]-[22]), all from the same incoming v."""
+    add = np.zeros(v.shape)
+    if params.noncollision and nb_rel.shape[1]:
+        terms = noncollision_terms_v2(nb_rel, v, params.danger_zone, params.safety_radius,
+                                      params.noncollision_gain, params.taper)
+        add = sum_items(terms * nb_mask, nbatch)
+    if boundary is not None:
+        gain, s = params.boundary_gain, params.boundary_safety_radius
+        per_axis = []
+        for axis in (0, 1):
+            lo, hi = boundary[axis]
+            dz = params.boundary_margin[axis]
+            from_min = boundary_term_v2(pos[axis], v[axis], lo, -1, dz, s, gain, params.taper)
+            from_max = boundary_term_v2(pos[axis], v[axis], hi, +1, dz, s, gain, params.taper)
+            per_axis.append(from_min + from_max)
+        terms = np.stack(per_axis)
+        if on is not None:
+            terms = terms * on
+        add = add + terms
+    return v + add
+
+
 def apply_safety(params, pos, v, nb_rel, nb_mask, nbatch: int, boundary_on=True):
     """The safety suite after the main law (3.2.1.3 / 3.2.2.3).
 
     params: SafetyParams. pos: own position (2, *b) [m]; v: commanded velocity (2, *b) [m/s];
     nb_rel: r_i - r_j per neighbour slot (2, K, *b); nb_mask (K, *b): 1 for a neighbour heard.
     boundary_on: True/False, or a (*b) mask of the agents that apply boundary avoidance.
-    Version 1: boundary scale per axis, then each neighbour's scale multiplies the velocity.
-    Version 2: v + sum of the boundary terms (min and max, per axis) + sum of the non-collision
-    terms, all computed from the same incoming velocity. Returns (2, *b) [m/s].
+    Version 0: none; 1: ``safety_suite_v1``; 2: ``safety_suite_v2``. Returns (2, *b) [m/s].
     """
     if params.version == 0:
         return v
-    b = params.boundary
-    has_b = b is not None and boundary_on is not False
+    boundary = params.boundary if boundary_on is not False else None
     on = None if boundary_on is True else np.asarray(boundary_on)
-    if params.version == 1:
-        if has_b:
-            s = np.stack([boundary_scale_v1(pos[a], v[a], b[a][0], b[a][1], params.boundary_margin[a])
-                          for a in (0, 1)])
-            if on is not None:
-                s = np.where(on, s, 1.0)
-            v = s * v
-        if params.noncollision and nb_rel.shape[1]:
-            f = noncollision_scale_v1(np.hypot(nb_rel[0], nb_rel[1]), params.danger_zone,
-                                      params.safety_radius)
-            f = np.where(nb_mask > 0, f, 1.0)
-            axis = f.ndim - nbatch - 1
-            v = v * np.multiply.accumulate(f, axis=axis).take(-1, axis=axis)
-        return v
-    add = np.zeros(v.shape)
-    if params.noncollision and nb_rel.shape[1]:
-        t = noncollision_terms_v2(nb_rel, v, params.danger_zone, params.safety_radius,
-                                  params.noncollision_gain, params.taper)
-        add = sum_items(t * nb_mask, nbatch)
-    if has_b:
-        a, s = params.boundary_gain, params.boundary_safety_radius
-        bt = np.stack([
-            boundary_term_v2(pos[i], v[i], b[i][0], -1, params.boundary_margin[i], s, a, params.taper)
-            + boundary_term_v2(pos[i], v[i], b[i][1], +1, params.boundary_margin[i], s, a, params.taper)
-            for i in (0, 1)])
-        if on is not None:
-            bt = bt * on
-        add = add + bt
-    return v + add
+    suite = safety_suite_v1 if params.version == 1 else safety_suite_v2
+    return suite(params, pos, v, nb_rel, nb_mask, nbatch, boundary, on)
