@@ -27,11 +27,15 @@ def ls_moments(rows: np.ndarray, weight: np.ndarray, nbatch: int) -> np.ndarray:
     dx, dy, db = rows[0], rows[1], rows[2]
     wx = dx * weight
     wy = dy * weight
-    products = np.stack([wx * dx,   # Sxx
-                         wx * dy,   # Sxy
-                         wy * dy,   # Syy
-                         wx * db,   # Sxb
-                         wy * db])  # Syb
+    # each moment's products written straight into its slot: the rows are the largest arrays
+    # of a batched tick, so they are not copied again
+    products = np.empty((5,) + wx.shape)
+    xx, xy, yy, xb, yb = products  # per row: the terms that Sxx, ..., Syb sum
+    np.multiply(wx, dx, out=xx)
+    np.multiply(wx, dy, out=xy)
+    np.multiply(wy, dy, out=yy)
+    np.multiply(wx, db, out=xb)
+    np.multiply(wy, db, out=yb)
     return sum_items(products, nbatch)
 
 
