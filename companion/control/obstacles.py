@@ -148,12 +148,15 @@ def barrier_normal(geo: BoxGeometry, mode):
     active mode's barrier set to the agent (away from the set). Inside the box the agent
     leaves by the nearest face."""
     mode1 = mode == 1
-    on_segment = np.where(mode1, geo.seg[0], geo.seg[1])
+    # v = the agent minus its nearest barrier point, on the box: (sign(u) du, sign(w) dw);
+    # inside the box, the outward normal of the nearest face instead
     sign_u = np.where(geo.u >= 0.0, 1.0, -1.0)
     sign_w = np.where(geo.w >= 0.0, 1.0, -1.0)
     u_face = np.abs(geo.u) >= np.abs(geo.w)
     box_u = sign_u * np.where(geo.in_box, u_face, geo.du)
     box_w = sign_w * np.where(geo.in_box, ~u_face, geo.dw)
+    # on the active mode's edge segment: (su, sw)
+    on_segment = np.where(mode1, geo.seg[0], geo.seg[1])
     seg_w = np.where(mode1, geo.sw[0], geo.sw[1])
     vu = np.where(on_segment, geo.su, box_u)
     vw = np.where(on_segment, seg_w, box_w)
