@@ -72,3 +72,18 @@ def test_measurement_noise_is_applied_and_stays_finite():
     noisy = run(dataclasses.replace(st, signal=noisy_signal), scenario=sc)
     assert np.all(np.isfinite(noisy.positions))
     assert np.max(np.abs(noisy.positions - clean.positions)) > 1e-3
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["paper-test1-flight", "lab-2"])
+def test_compensated_law_is_the_same_batched_and_per_agent(name):
+    """Delay compensation (predictor, dead-time estimator, braking) through the batch and
+    through one AgentController per agent, under command and sensing delay with jitter."""
+    sc = load_scenario(SC.format(name))
+    assert sc.compensation.enabled
+    st = setup_from_scenario(sc, trials=2, seed=5)
+    st = dataclasses.replace(st, steps=250, lag_s=0.3, delay_s=0.2, sensing_delay_s=0.04,
+                             jitter_s=0.04)
+    a = run(st, scenario=sc, engine="batched")
+    b = run(st, scenario=sc, engine="per_agent")
+    assert np.max(np.abs(a.positions - b.positions)) == 0.0

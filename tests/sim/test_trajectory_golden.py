@@ -12,7 +12,9 @@ The golden file was generated from the control core before it was rewritten for 
 
     .venv/bin/python tests/sim/test_trajectory_golden.py --write
 
-Rerun that only when the behaviour is meant to change, and say why in the commit.
+Rerun that only when the behaviour is meant to change, and say why in the commit. The runs fly
+the law as printed (delay compensation off, as the golden file was made before it existed);
+the compensated law has its own per-agent bit-identity and outcome tests.
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ def simulate_run(sc, alg: int) -> np.ndarray:
     """Recorded positions (trials, R, N, 2) of one shortened run."""
     from companion.sim.engine import run, setup_from_scenario
 
+    sc = dataclasses.replace(sc, compensation=dataclasses.replace(sc.compensation, enabled=False))
     setup = setup_from_scenario(sc, trials=TRIALS, algorithm=alg)
     steps = min(setup.steps, int(round(DURATION_S / setup.dt)))
     setup = dataclasses.replace(setup, steps=steps, record_every=1)
