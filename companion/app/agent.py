@@ -363,7 +363,11 @@ class Agent:
         if self._end.is_set():
             return 0
         deadline = time.monotonic() + LANDED_STATE_WAIT_S  # EXTENDED_SYS_STATE comes at 1 Hz
-        while f.telemetry.landed_state is None and time.monotonic() < deadline and not self._end.is_set():
+        # Both the landed state and the armed state must be known: the position (on MAVSDK's own
+        # thread) can arrive before the armed follower has run once, and "not armed" by default
+        # would let a restarted agent take a vehicle that is flying.
+        while ((f.telemetry.landed_state is None or not getattr(f.telemetry, "armed_known", True))
+               and time.monotonic() < deadline and not self._end.is_set()):
             await asyncio.sleep(0.05)
         if f.telemetry.landed_state is None:
             self.say("the autopilot reports no landed state: cannot tell whether it is flying", logging.WARNING)

@@ -62,6 +62,7 @@ class Telemetry:
     position_sample: tuple[np.ndarray, np.ndarray | None, float] | None = None
     flight_mode: str | None = None
     armed: bool = False
+    armed_known: bool = False           # an armed state has been reported (armed=False is not "unknown")
     landed_state: str | None = None     # ON_GROUND, IN_AIR, TAKING_OFF, LANDING, UNKNOWN
     connected: bool = False
     last_rx_t: float | None = None      # any telemetry message
@@ -177,6 +178,7 @@ class MavsdkFlight:
 
         def on_armed(armed, now):
             tel.armed = bool(armed)
+            tel.armed_known = True
 
         def on_landed(state, now):
             tel.landed_state = state.name
