@@ -697,6 +697,10 @@ class Agent:
             # Judged on the watchdog's awake clock: time the whole process was not scheduled
             # is the machine's lateness, not a loop that cannot be trusted.
             stall = min(self.stats.last_dt_s, self.watchdog.stall_awake_s)
+            # the watchdog's zero went out during the stall: the law predicts from it
+            self.controller.record_command(self._mission_time(time.monotonic()) - self.stats.last_dt_s
+                                           + self.cfg.failsafe.watchdog_periods * self.cfg.period_s,
+                                           np.zeros(2))
             if stall < self.cfg.failsafe.stall_resume_s:
                 self.say(f"control loop stalled {stall:.2f} s (watchdog sent zero velocity): resuming",
                          logging.WARNING)
@@ -741,12 +745,17 @@ class Agent:
             f.hold_velocity()
         else:
             result.cmd = self._run_law(view)
+            sent = False
             if decision.action is Action.FLY:
                 result.v_cmd = np.asarray(result.cmd.velocity, dtype=float)
-                if f.set_velocity_world(result.v_cmd):
+                sent = f.set_velocity_world(result.v_cmd)
+                if sent:
                     result.setpoint_t = time.monotonic()   # MAVSDK has it: pose -> setpoint ends here
             else:
                 f.hold_velocity()
+            if not sent:  # the law's velocity did not go out: predict from the zero that did
+                result.v_cmd = np.zeros(2)
+                self.controller.record_command(self._mission_time(view.now), result.v_cmd)
             self._journal_events(view.pose.position[:2], view.peers)
         return result
 

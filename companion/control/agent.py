@@ -130,6 +130,20 @@ class AgentController:
         self._mask[at, 0] = 1.0
         self._slots_index = at
 
+    def record_command(self, t: float, velocity) -> None:
+        """What the vehicle was really sent at time t [s, the clock of ``step``]: zero for a hold
+        or the watchdog's stop, instead of the law's velocity, so that the delay compensation
+        predicts from the commands that are on their way (t at or after the last tick)."""
+        pred = self._state.predictor
+        if pred is None:
+            return
+        v = np.asarray(velocity, dtype=float).reshape(2, 1)
+        if not math.isfinite(float(v.sum())):
+            raise ValueError(f"velocity must be 2 finite numbers [m/s], got {velocity!r}")
+        h = pred.history
+        last = float(h.times[(h.head - 1) % h.size]) if h.count else -math.inf
+        pred.history.push(max(float(t), last), v)
+
     def delay_estimate(self) -> tuple[float, float] | None:
         """(dead time, velocity lag) [s] the delay compensation uses now; None when it is off."""
         pred = self._state.predictor

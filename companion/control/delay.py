@@ -159,9 +159,14 @@ class CommandHistory:
         return u + (y0 - u) * e
 
     def push(self, now: float, u: np.ndarray) -> None:
-        """Record the velocity commanded at time ``now`` (2, *b) [m/s]."""
-        if self.count and now < self.times[(self.head - 1) % self.size]:
+        """Record the velocity commanded at time ``now`` (2, *b) [m/s]; at the time of the
+        newest entry, it replaces that entry's command (what was really sent)."""
+        last = (self.head - 1) % self.size
+        if self.count and now < self.times[last]:
             raise ValueError(f"command time {now} is before the previous one")
+        if self.count and now == self.times[last]:
+            self.u[:, last] = u
+            return
         x, y = self.state_at(now)
         self.times[self.head] = now
         self.u[:, self.head] = u

@@ -28,12 +28,16 @@ import pytest
 
 from .conftest import failure_context, report, require_stack, thesis_test1
 
+pytestmark = pytest.mark.slow  # whole swarms in flight
+
 FREEZE_S = 4.0             # how long agent 5's event loop is blocked
 FROZEN_STOP_WITHIN_S = 0.6  # at rest within this [s]: watchdog 0.25 s + detection + MAVLink
 REST_MPS = 0.05             # "at rest": horizontal speed below this [m/s]
 MOVING_MPS = 0.3            # the frozen vehicle must have been moving before (else vacuous)
 HOLD_WITHIN_S = 1.2         # a vehicle whose pose went stale is held within this [s]
-LAND_AFTER_S = (2.0, 6.0)   # ...and starts landing this long after its pose stopped [s]
+# ...and starts landing this long after its pose stopped [s]: 2 s of the agent's own awake time
+# (failsafe.AwakeAge), which on a machine at load 8 runs slower than the wall clock
+LAND_AFTER_S = (2.0, 9.0)
 MIN_SAMPLES = 8             # SITL status samples a window needs to show anything
 SAMPLE_GAP_S = 0.6          # the longest a busy test process may leave between two samples [s]
 

@@ -15,6 +15,8 @@ import pytest
 from .conftest import SCENARIOS, failure_context, report, require_stack
 from .hostile import Injector, catalogue_cases, hostile_cases
 
+pytestmark = pytest.mark.slow  # whole swarms in flight
+
 LAB = SCENARIOS / "lab-1.yaml"
 MIN_SEPARATION_M = 0.25  # two small drones and a margin (issue 2's lab criterion)
 
