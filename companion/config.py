@@ -345,7 +345,8 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
         lease_s=mesh_r.number("lease_s", 3.0, positive=True, hi=60.0),
     )
     ttl = mesh.ttl_s
-    max_age = mesh_r.number("neighbour_max_age_s", min(MeshSettings.neighbour_max_age_s, ttl), positive=True, hi=60.0)
+    max_age = mesh_r.number("neighbour_max_age_s", min(MeshSettings.neighbour_max_age_s, ttl),
+                            positive=True, hi=60.0)
     if max_age > ttl:
         raise mesh_r.fail("neighbour_max_age_s", f"must not exceed mesh.ttl_s ({ttl:g} s): states older than "
                                                  "the TTL are gone before this age is reached")

@@ -231,7 +231,8 @@ class Agent:
         self._status_ticks = 0
         self.loop_hz: float | None = None
         self._dt_avg: float | None = None
-        self.scheduler = TickScheduler(period, deadline_for(period, self.cfg.failsafe.watchdog_periods * period))
+        watchdog_s = self.cfg.failsafe.watchdog_periods * period
+        self.scheduler = TickScheduler(period, deadline_for(period, watchdog_s))
         self.wakeup = PoseWakeup()
         self._window = StatusWindow()
         self._last_pose_rx: float | None = None

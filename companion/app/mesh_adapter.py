@@ -41,8 +41,8 @@ class ZenohMeshPort:
         from companion.mesh import StateMessage
 
         self._seq += 1
-        v_cmd = None if s.v_cmd is None else tuple(float(v) for v in np.asarray(s.v_cmd, dtype=float)[:2])
-        predicted = None if s.predicted is None else tuple(float(v) for v in np.asarray(s.predicted, dtype=float)[:2])
+        v_cmd = _tuple2(s.v_cmd)
+        predicted = _tuple2(s.predicted)
         self._mesh.publish_state(StateMessage(
             agent_id=s.agent_id, seq=self._seq, boot=self._boot,
             position=tuple(float(v) for v in s.position[:3]), velocity=tuple(float(v) for v in s.velocity[:3]),
@@ -74,6 +74,10 @@ class ZenohMeshPort:
         if cmds:
             self._last_command = cmds[-1].command_id
         return [c.kind for c in cmds]
+
+
+def _tuple2(v) -> tuple[float, float] | None:
+    return None if v is None else tuple(float(x) for x in np.asarray(v, dtype=float)[:2])
 
 
 def _vec2(v) -> np.ndarray | None:

@@ -48,7 +48,8 @@ def deadline_for(period_s: float, watchdog_timeout_s: float) -> float:
     """The deadline [s]: DEADLINE_PERIODS, but WATCHDOG_MARGIN_PERIODS before the loop watchdog
     would trip (when the stream stops, the deadline tick is what beats it, and a busy machine may
     start it late), and never under a period."""
-    return max(period_s, min(DEADLINE_PERIODS * period_s, watchdog_timeout_s - WATCHDOG_MARGIN_PERIODS * period_s))
+    margin = WATCHDOG_MARGIN_PERIODS * period_s
+    return max(period_s, min(DEADLINE_PERIODS * period_s, watchdog_timeout_s - margin))
 
 
 @dataclass
@@ -65,7 +66,8 @@ class TickScheduler:
     """The ceiling and deadline rules of the event-driven control step (times in seconds)."""
 
     def __init__(self, period_s: float, deadline_s: float, *, burst: float = BURST_TOKENS,
-                 min_gap_periods: float = MIN_GAP_PERIODS, max_hold_periods: float = MAX_HOLD_PERIODS) -> None:
+                 min_gap_periods: float = MIN_GAP_PERIODS,
+                 max_hold_periods: float = MAX_HOLD_PERIODS) -> None:
         if not period_s > 0:
             raise ValueError("period_s must be positive")
         if not deadline_s >= period_s:

@@ -352,12 +352,18 @@ def missed_fraction(flight: Flight, skip_s: float = 1.0) -> tuple[float, float, 
         if len(rows) < 2:
             continue
         ticks += len(rows)
-        late += sum(1 for r in rows if (r["late_s"] > (LATE_FACTOR - 1.0) * PERIOD_S if r.get("late_s") is not None
-                                        else r["loop_dt_s"] > LATE_FACTOR * PERIOD_S))
+        late += sum(1 for r in rows if _late(r))
         overruns += max(0, int(rows[-1].get("overruns") or 0) - int(rows[0].get("overruns") or 0))
     if not ticks:
         return float("nan"), float("nan"), 0
     return late / ticks, overruns / ticks, ticks
+
+
+def _late(row: dict) -> bool:
+    """A missed deadline: started over half a period after due (older records: a long interval)."""
+    if row.get("late_s") is not None:
+        return row["late_s"] > (LATE_FACTOR - 1.0) * PERIOD_S
+    return row["loop_dt_s"] > LATE_FACTOR * PERIOD_S
 
 
 def cpu_percent(samples: list[procstat.ProcSample]) -> float | None:
@@ -400,7 +406,9 @@ def run(ctx) -> BenchmarkResult:
     sizes = () if ctx.quick or not getattr(ctx, "scale", True) else SCALE_SIZES
     n_main = 2 if ctx.quick else 6
     result.facts = {"rate_hz": RATE_HZ, "window_s": window, "scenario": "paper-test1 resized",
-                    "late_tick": f"started > {LATE_FACTOR - 1.0:g} periods after due (older records: interval > {LATE_FACTOR} periods)", "scale_sizes": list(sizes)}
+                    "late_tick": f"started > {LATE_FACTOR - 1.0:g} periods after due "
+                                 f"(older records: interval > {LATE_FACTOR} periods)",
+                    "scale_sizes": list(sizes)}
     repeats = 1 if ctx.quick else 3
     result.facts["main_flights"] = repeats
     flights = []
@@ -422,7 +430,8 @@ def run(ctx) -> BenchmarkResult:
     result.add(f"{key}.pose_to_setpoint_ms", "ms", 1000.0 * a["pose_to_setpoint_s"],
                f"pose reached the agent process -> setpoint handed to MAVSDK, "
                f"every FLY tick of every agent, {len(flights)} flights pooled")
-    result.add(f"{key}.ticks_on_deadline", "%", [100.0 * float(np.mean(x["on_deadline"])) for x in arrays if x["on_deadline"].size],
+    result.add(f"{key}.ticks_on_deadline", "%",
+               [100.0 * float(np.mean(x["on_deadline"])) for x in arrays if x["on_deadline"].size],
                "FLY ticks that ran at the deadline without a new pose, per flight")
     per_flight = [1000.0 * x["pose_to_setpoint_s"] for x in arrays if x["pose_age_s"].size]
     result.add(f"{key}.pose_to_setpoint_p50_by_flight_ms", "ms", [float(np.median(v)) for v in per_flight])
