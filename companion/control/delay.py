@@ -30,6 +30,7 @@ Layout: ``companion.control.layout``; times are seconds on one monotonic clock.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -112,6 +113,9 @@ class CommandHistory:
         self.y = np.zeros((nl, 2, self.size, *batch))  # y_tau at the entry [m/s]
         self.head = 0  # next entry to write
         self.count = 0
+        self._order = self._order_times = self._order_list = None
+        self._cached = None  # (t, state_at(t)) of the last scalar lookup until the next push
+        self._batch_index = np.arange(math.prod(batch))
 
     @property
     def first_time(self) -> float:
@@ -120,11 +124,24 @@ class CommandHistory:
             return math.inf
         return float(self.times[(self.head - self.count) % self.size])
 
+    def _ordered_times(self) -> tuple[np.ndarray, np.ndarray]:
+        """Ring indices from the oldest entry to the newest, and their times (kept until the
+        next push: every lookup of a tick reads the same ring)."""
+        if self._order is None:
+            self._order = (self.head + np.arange(self.size)) % self.size
+            self._order_times = self.times[self._order]
+            self._order_list = self._order_times.tolist()
+        return self._order, self._order_times
+
+    def _decay_of(self, dt: float) -> np.ndarray:
+        """e^(-dt/tau) for every lag of the history at one dt (L,), by the same arithmetic as
+        the batched lookup (one agent alone and in a batch stay bit-identical)."""
+        return _decay(np.float64(dt), self.lags)
+
     def _entry(self, t) -> tuple[np.ndarray, np.ndarray]:
         """Ring index of the entry in force at each time t (any shape), and t minus its time
         (0 before the oldest entry)."""
-        order = (self.head + np.arange(self.size)) % self.size
-        times = self.times[order]
+        order, times = self._ordered_times()
         k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, self.size - 1)
         idx = order[k]
         t_k = self.times[idx]
@@ -132,16 +149,37 @@ class CommandHistory:
         return idx, dt
 
     def _gather(self, arr: np.ndarray, idx: np.ndarray, axis: int) -> np.ndarray:
-        """arr's entries idx (*b) along its entry axis (one entry per batch element)."""
-        shape = [1] * arr.ndim
-        shape[axis + 1:] = idx.shape
-        return np.take_along_axis(arr, idx.reshape(shape), axis=axis).squeeze(axis)
+        """arr's entries idx (*b) along its entry axis ``axis`` (one entry per batch element),
+        as one fancy index over the flattened batch."""
+        lead = arr.shape[:axis]
+        flat = arr.reshape(lead + (arr.shape[axis], -1))
+        out = flat[(slice(None),) * axis + (idx.reshape(-1), self._batch_index)]
+        return out.reshape(lead + self.batch)
 
-    def state_at(self, t: np.ndarray):
-        """(X, y_tau for every lag) at times t (*b): (2, *b) [m], (L, 2, *b) [m/s]."""
-        t = np.broadcast_to(np.asarray(t, dtype=float), self.batch)
+    def state_at(self, t):
+        """(X, y_tau for every lag) at time t, a scalar or one per batch element (*b):
+        (2, *b) [m], (L, 2, *b) [m/s]."""
+        nl = len(self.lags)
         if self.count == 0:
-            return np.zeros((2, *self.batch)), np.zeros((len(self.lags), 2, *self.batch))
+            return np.zeros((2, *self.batch)), np.zeros((nl, 2, *self.batch))
+        if np.ndim(t) and np.size(t) == 1:
+            t = np.asarray(t).reshape(-1)[0]  # one agent: the one-entry lookup below
+        if np.ndim(t) == 0:  # one time for the whole batch: one entry
+            t = float(t)
+            if self._cached is not None and self._cached[0] == t:
+                return self._cached[1]
+            order, times = self._ordered_times()
+            k = min(max(bisect.bisect_right(self._order_list, t) - 1, 0), self.size - 1)
+            idx = int(order[k])
+            t_k = float(self.times[idx])
+            dt = t - t_k if (math.isfinite(t_k) and t >= t_k) else 0.0
+            u = self.u[:, idx]
+            x = self.x[:, idx] + u * dt
+            e = self._decay_of(dt).reshape((nl, 1) + (1,) * len(self.batch))
+            out = (x, u + (self.y[:, :, idx] - u) * e)
+            self._cached = (t, out)
+            return out
+        t = np.broadcast_to(np.asarray(t, dtype=float), self.batch)
         idx, dt = self._entry(t)
         u = self._gather(self.u, idx, 1)
         x = self._gather(self.x, idx, 1) + u * dt
@@ -166,6 +204,7 @@ class CommandHistory:
             raise ValueError(f"command time {now} is before the previous one")
         if self.count and now == self.times[last]:
             self.u[:, last] = u
+            self._cached = None
             return
         x, y = self.state_at(now)
         self.times[self.head] = now
@@ -173,6 +212,8 @@ class CommandHistory:
         self.x[:, self.head] = x
         self.y[:, :, self.head] = y
         self.head = (self.head + 1) % self.size
+        self._order = None
+        self._cached = None
         self.count = min(self.count + 1, self.size)
 
 
@@ -328,10 +369,12 @@ class Predictor:
         h = self.history
         x_now, y_now = h.state_at(now)
         x_then, y_then = h.state_at(now - H)
-        li = np.searchsorted(h.lags, tau)  # tau is one of the history's lags
-        li = np.clip(li, 0, len(h.lags) - 1)
-        y_now = np.take_along_axis(y_now, li[None, None], axis=0)[0]
-        y_then = np.take_along_axis(y_then, li[None, None], axis=0)[0]
+        li = np.clip(np.searchsorted(h.lags, tau), 0, len(h.lags) - 1)  # tau is one of them
+        if np.all(li == li.flat[0]):  # one lag for the whole batch (always for one agent)
+            y_now, y_then = y_now[int(li.flat[0])], y_then[int(li.flat[0])]
+        else:
+            y_now = np.take_along_axis(y_now, li[None, None], axis=0)[0]
+            y_then = np.take_along_axis(y_then, li[None, None], axis=0)[0]
         e = np.where(tau > 0.0, np.exp(-H / np.where(tau > 0.0, tau, 1.0)), 0.0)
         v0 = y_then if v_meas is None else np.asarray(v_meas, dtype=float)
         return pos + tau * (1.0 - e) * v0 + (x_now - x_then) - tau * (y_now - e * y_then)
