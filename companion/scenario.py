@@ -148,6 +148,7 @@ DEFAULTS: dict[str, Any] = {
         # law as printed
         "enabled": True,
         "prior_delay_s": 0.1,  # dead time assumed until it is measured [s]
+        "prior_lag_s": 0.2,  # velocity lag assumed until it is measured [s]
         "max_delay_s": 1.5,  # the largest dead time considered [s]
         "estimate": True,  # measure the dead time online from commanded vs measured velocity
         "neighbour_horizon_s": 0.5,  # longest extrapolation of a neighbour's position [s]
@@ -304,6 +305,7 @@ class CommsSpec:
 class CompensationSpec:
     enabled: bool
     prior_delay_s: float
+    prior_lag_s: float
     max_delay_s: float
     estimate: bool
     neighbour_horizon_s: float
@@ -859,6 +861,7 @@ class _Parser:
         out = CompensationSpec(
             enabled=self.boolean(d["enabled"], "compensation.enabled"),
             prior_delay_s=self.number(d["prior_delay_s"], "compensation.prior_delay_s", min=0.0),
+            prior_lag_s=self.number(d["prior_lag_s"], "compensation.prior_lag_s", min=0.0, max=10.0),
             max_delay_s=self.number(d["max_delay_s"], "compensation.max_delay_s", gt=0.0, max=10.0),
             estimate=self.boolean(d["estimate"], "compensation.estimate"),
             neighbour_horizon_s=self.number(d["neighbour_horizon_s"],
@@ -1031,6 +1034,7 @@ def _build_control_params(sc: Scenario, algorithm: int, agent: int | None = None
             safety=safety,
             compensation=CompensationParams(
                 enabled=sc.compensation.enabled, prior_delay_s=sc.compensation.prior_delay_s,
+                prior_lag_s=sc.compensation.prior_lag_s,
                 max_delay_s=sc.compensation.max_delay_s, estimate=sc.compensation.estimate,
                 neighbour_horizon_s=sc.compensation.neighbour_horizon_s,
                 braking_decel=sc.compensation.braking_decel),
