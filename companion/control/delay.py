@@ -271,10 +271,12 @@ class DelayEstimator:
 
 
 class CurvatureEstimate:
-    """How fast the gradient estimate turns and shrinks as the agent moves: the secant
-    |g(r_k) - g(r_{k-1})| / |r_k - r_{k-1}| between successive own samples, smoothed (for the
-    quadratic field [4] it is the scale of 2 P). It sets the gradient loop's gain near the
-    target, which the dead time must not destabilise (``gradient_taper``)."""
+    """How fast the gradient estimate's magnitude changes as the agent moves: the secant
+    | |g(r_k)| - |g(r_{k-1})| | / |r_k - r_{k-1}| between successive own samples, smoothed (for
+    the quadratic field [4] it is 2 lambda of P along the way, for the circle of [15] 2). It
+    sets the gradient loop's gain near the target, which the dead time must not destabilise
+    (``gradient_taper``). The magnitude, not the vector: while the formation forms, the estimate
+    turns quickly without the field being any steeper."""
 
     def __init__(self, batch: tuple[int, ...]):
         self.value = np.zeros(batch)
@@ -288,7 +290,7 @@ class CurvatureEstimate:
         if not np.count_nonzero(use):
             return
         dr = np.hypot(*(r - self._r))
-        dg = np.hypot(*(g - self._g))
+        dg = np.abs(np.hypot(g[0], g[1]) - np.hypot(self._g[0], self._g[1]))
         ok = use & self._has & (dr > 0.0)
         ratio = dg / np.where(dr > 0.0, dr, 1.0)
         self.value = np.where(ok, np.where(self.value > 0.0, 0.7 * self.value + 0.3 * ratio, ratio),

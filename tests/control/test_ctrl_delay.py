@@ -150,14 +150,21 @@ def test_gradient_taper_is_continuous_and_only_acts_near_the_target():
     assert np.max(np.abs(np.diff(f))) <= 0.01 / width + 1e-12
 
 
-def test_curvature_estimate_recovers_2P_of_the_quadratic_signal():
+def test_curvature_estimate_recovers_2P_of_the_quadratic_signal_and_ignores_turning():
     c = CurvatureEstimate((1,))
     P = np.diag([1.0, 1.0])
     for k in range(10):
-        r = np.array([[0.1 * k], [0.05 * k]])
+        r = np.array([[0.1 * k], [0.0]])  # straight toward the target
         g = -2 * P @ (r[:, 0] - np.array([6.0, 0.0]))
         c.update(np.array([True]), r, g.reshape(2, 1), np.array([True]))
     assert c.value[0] == pytest.approx(2.0)
+    # the estimate turning at constant magnitude (a formation forming) is not curvature
+    t = CurvatureEstimate((1,))
+    for k in range(10):
+        a = 0.5 * k
+        t.update(np.array([True]), np.array([[0.05 * k], [0.0]]),
+                 np.array([[math.cos(a)], [math.sin(a)]]), np.array([True]))
+    assert t.value[0] == pytest.approx(0.0, abs=1e-12)
 
 
 def _delayed_integrator_peak(gain, lag_s, delay_s, seconds=40.0, dt=0.001):
