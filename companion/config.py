@@ -34,6 +34,10 @@ from typing import Any, Literal
 import yaml
 
 from companion.errors import ConfigError
+from companion.limits import LIMITS, YamlTooBig, load_yaml, read_text, short
+
+# every duration a config gives (failsafe, start, mission) is at most this [s]
+_MAX_WAIT_S = LIMITS["timeout_s"].value
 
 PoseSource = Literal["mocap", "autopilot"]
 SigtermAction = Literal["land", "hold"]
@@ -168,6 +172,9 @@ class _Reader:
         value = self.raw(name, {}, required)
         if not isinstance(value, dict):
             raise self.fail(name, f"must be a mapping, got {type(value).__name__}")
+        for k in value:  # a list or a number as a key is no key of ours (and is never str()-ed)
+            if not isinstance(k, str):
+                raise self.fail(name, f"keys must be names, got {short(k)}")
         return _Reader(self.file, value, f"{self.key(name)}.")
 
     def integer(self, name: str, default: int | None = None, *, lo: int | None = None,
@@ -176,7 +183,7 @@ class _Reader:
         if value is None:
             return None
         if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(name, f"must be an integer, got {value!r}")
+            raise self.fail(name, f"must be an integer, got {short(value)}")
         if lo is not None and value < lo or hi is not None and value > hi:
             raise self.fail(name, f"must be in [{lo}, {hi}], got {value}")
         return value
@@ -187,20 +194,25 @@ class _Reader:
         if value is None:
             return None
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(name, f"must be a number, got {value!r}")
-        value = float(value)
+            raise self.fail(name, f"must be a number, got {short(value)}")
+        try:
+            value = float(value)
+        except OverflowError:  # an integer literal of hundreds of digits
+            raise self.fail(name, "must be finite, got an integer too large for a number") from None
         if not math.isfinite(value):
             raise self.fail(name, f"must be finite, got {value}")
         if positive and value <= 0:
             raise self.fail(name, f"must be > 0, got {value}")
         if lo is not None and value < lo or hi is not None and value > hi:
+            if lo is None:
+                raise self.fail(name, f"must be <= {hi:g}, got {value:g}")
             raise self.fail(name, f"must be in [{lo}, {hi}], got {value}")
         return value
 
     def boolean(self, name: str, default: bool) -> bool:
         value = self.raw(name, default)
         if not isinstance(value, bool):
-            raise self.fail(name, f"must be true or false, got {value!r}")
+            raise self.fail(name, f"must be true or false, got {short(value)}")
         return value
 
     def string(self, name: str, default: str | None = None, *, choices: tuple[str, ...] | None = None,
@@ -209,11 +221,13 @@ class _Reader:
         if value is None:
             return None
         if not isinstance(value, str) or not value.strip():
-            raise self.fail(name, f"must be a non-empty string, got {value!r}")
+            raise self.fail(name, f"must be a non-empty string, got {short(value)}")
+        if len(value) > LIMITS["text_chars"].value:
+            raise self.fail(name, f"{len(value)} characters, more than {LIMITS['text_chars'].text()}")
         if choices is not None and value not in choices:
             raise self.fail(name, f"must be one of {', '.join(choices)}, got {value!r}")
         if pattern is not None and not pattern.match(value):
-            raise self.fail(name, f"{value!r} is not valid{': ' + hint if hint else ''}")
+            raise self.fail(name, f"{short(value)} is not valid{': ' + hint if hint else ''}")
         return value
 
     def string_list(self, name: str, *, pattern: re.Pattern[str] | None = None, hint: str = "") -> tuple[str, ...]:
@@ -221,16 +235,18 @@ class _Reader:
         if isinstance(value, str):
             value = [value]
         if not isinstance(value, list):
-            raise self.fail(name, f"must be a list of strings, got {value!r}")
+            raise self.fail(name, f"must be a list of strings, got {short(value)}")
+        if len(value) > LIMITS["members"].value:
+            raise self.fail(name, f"{len(value)} entries, more than {LIMITS['members'].text()}")
         for i, item in enumerate(value):
             if not isinstance(item, str) or (pattern is not None and not pattern.match(item)):
                 raise ConfigError(self.file, f"{self.key(name)}[{i}]",
-                                  f"{item!r} is not valid{': ' + hint if hint else ''}")
+                                  f"{short(item)} is not valid{': ' + hint if hint else ''}")
         return tuple(value)
 
     def finish(self) -> None:
         """Reject keys nobody read: a typo must not fall back to a default silently."""
-        unknown = sorted(set(self.data) - self.used)
+        unknown = sorted(str(k) for k in set(self.data) - self.used)
         if unknown:
             raise self.fail(unknown[0], "unknown key (check its spelling against companion/config.py)")
 
@@ -256,11 +272,17 @@ def load_drone_config(path: str | os.PathLike[str]) -> DroneConfig:
     """Load and validate a drone config. Raises ConfigError(file, key, problem)."""
     file = os.fspath(path)
     try:
-        text = Path(file).read_text()
+        text = read_text(file)
     except OSError as e:
         raise ConfigError(file, "<root>", f"cannot read the file: {e.strerror or e}") from e
+    except UnicodeDecodeError:
+        raise ConfigError(file, "<root>", "cannot read the file: not UTF-8 text") from None
+    except ValueError as e:  # over the size limit
+        raise ConfigError(file, "<root>", str(e)) from None
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
+    except YamlTooBig as e:
+        raise ConfigError(file, "<root>", f"not usable YAML: {e}") from None
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
@@ -285,11 +307,14 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
     swarm_name = swarm.string("name", required=True, pattern=re.compile(r"^[A-Za-z0-9_-]+$"),
                               hint="letters, digits, _ and - only (it is a Zenoh key segment)")
     members_raw = swarm.raw("members", [agent_id])
-    if not isinstance(members_raw, list) or not all(isinstance(m, int) and not isinstance(m, bool) and m >= 1
-                                                    for m in members_raw):
-        raise swarm.fail("members", f"must be a list of agent ids (integers >= 1), got {members_raw!r}")
+    if isinstance(members_raw, list) and len(members_raw) > LIMITS["members"].value:
+        raise swarm.fail("members", f"{len(members_raw)} entries, more than {LIMITS['members'].text()}")
+    if not isinstance(members_raw, list) or not all(isinstance(m, int) and not isinstance(m, bool)
+                                                    and 1 <= m <= 65535 for m in members_raw):
+        raise swarm.fail("members", "must be a list of agent ids (integers 1..65535), "
+                                    f"got {short(members_raw)}")
     if len(set(members_raw)) != len(members_raw):
-        raise swarm.fail("members", f"lists an agent id twice: {members_raw!r}")
+        raise swarm.fail("members", f"lists an agent id twice: {short(members_raw)}")
     if agent_id not in members_raw:
         raise swarm.fail("members", f"must include this drone's own agent.id {agent_id}")
     swarm.finish()
@@ -362,7 +387,7 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
     latency = flight.raw("latency_s", None)
     if latency is not None:
         latency = flight.number("latency_s", None, lo=0.0, hi=10.0)
-    mission_timeout = flight.number("mission_timeout_s", None, positive=True)
+    mission_timeout = flight.number("mission_timeout_s", None, positive=True, hi=_MAX_WAIT_S)
     flight.finish()
 
     control = root.section("control")
@@ -372,14 +397,17 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
     fs_r = root.section("failsafe")
     d = FailsafeSettings()
     fs = FailsafeSettings(
-        pose_stale_hold_s=fs_r.number("pose_stale_hold_s", d.pose_stale_hold_s, positive=True),
-        pose_stale_land_s=fs_r.number("pose_stale_land_s", d.pose_stale_land_s, positive=True),
-        link_lost_s=fs_r.number("link_lost_s", d.link_lost_s, positive=True),
-        neighbours_lost_hold_s=fs_r.number("neighbours_lost_hold_s", d.neighbours_lost_hold_s, positive=True),
+        pose_stale_hold_s=fs_r.number("pose_stale_hold_s", d.pose_stale_hold_s, positive=True,
+                                      hi=_MAX_WAIT_S),
+        pose_stale_land_s=fs_r.number("pose_stale_land_s", d.pose_stale_land_s, positive=True,
+                                      hi=_MAX_WAIT_S),
+        link_lost_s=fs_r.number("link_lost_s", d.link_lost_s, positive=True, hi=_MAX_WAIT_S),
+        neighbours_lost_hold_s=fs_r.number("neighbours_lost_hold_s", d.neighbours_lost_hold_s,
+                                           positive=True, hi=_MAX_WAIT_S),
         watchdog_periods=fs_r.number("watchdog_periods", d.watchdog_periods, lo=1.5, hi=50.0),
-        stall_resume_s=fs_r.number("stall_resume_s", d.stall_resume_s, positive=True),
+        stall_resume_s=fs_r.number("stall_resume_s", d.stall_resume_s, positive=True, hi=_MAX_WAIT_S),
         on_sigterm=fs_r.string("on_sigterm", d.on_sigterm, choices=("land", "hold")),
-        land_timeout_s=fs_r.number("land_timeout_s", d.land_timeout_s, positive=True),
+        land_timeout_s=fs_r.number("land_timeout_s", d.land_timeout_s, positive=True, hi=_MAX_WAIT_S),
     )
     if fs.pose_stale_land_s <= fs.pose_stale_hold_s:
         raise fs_r.fail("pose_stale_land_s", f"must be longer than pose_stale_hold_s ({fs.pose_stale_hold_s} s): "
@@ -389,10 +417,13 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
     st_r = root.section("start")
     ds = StartSettings()
     start = StartSettings(
-        barrier_timeout_s=st_r.number("barrier_timeout_s", ds.barrier_timeout_s, positive=True),
+        barrier_timeout_s=st_r.number("barrier_timeout_s", ds.barrier_timeout_s, positive=True,
+                                      hi=_MAX_WAIT_S),
         wait_for_command=st_r.boolean("wait_for_command", ds.wait_for_command),
-        takeoff_timeout_s=st_r.number("takeoff_timeout_s", ds.takeoff_timeout_s, positive=True),
-        connect_timeout_s=st_r.number("connect_timeout_s", ds.connect_timeout_s, positive=True),
+        takeoff_timeout_s=st_r.number("takeoff_timeout_s", ds.takeoff_timeout_s, positive=True,
+                                      hi=_MAX_WAIT_S),
+        connect_timeout_s=st_r.number("connect_timeout_s", ds.connect_timeout_s, positive=True,
+                                      hi=_MAX_WAIT_S),
     )
     st_r.finish()
 

@@ -27,6 +27,7 @@ import numpy as np
 import yaml
 
 from companion.errors import ConfigError
+from companion.limits import LIMITS, Limit, YamlTooBig, load_yaml, read_text, short
 
 Point = tuple[float, float]
 Matrix2 = tuple[tuple[float, float], tuple[float, float]]
@@ -366,6 +367,8 @@ class Scenario:
     sim: SimSpec
     success: SuccessSpec
     raw: dict = field(default_factory=dict, repr=False, compare=False)
+    # what this swarm cannot do although the file is valid ("FILE: KEY: what"), for the user
+    warnings: tuple[str, ...] = field(default=(), compare=False)
 
     # -- derived ------------------------------------------------------------------------------
     @property
@@ -479,20 +482,35 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     """Read and validate a scenario file. Raises :class:`ConfigError` on anything unusable."""
     file = os.fspath(path)
     try:
-        text = Path(file).read_text(encoding="utf-8")
+        text = read_text(file)
     except FileNotFoundError:
         raise ConfigError(file, "<root>", "file not found") from None
     except IsADirectoryError:
         raise ConfigError(file, "<root>", "is a directory, expected a .yaml file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(file, "<root>", f"cannot read: {exc}") from None
+    except ValueError as exc:  # over the size limit
+        raise ConfigError(file, "<root>", str(exc)) from None
     return parse_scenario(text, file)
+
+
+def steps_problem(duration: float, dt: float) -> str | None:
+    """Why ``duration`` / ``dt`` steps per trial are too many (None: they are not)."""
+    steps = duration / dt
+    lim = LIMITS["steps"]
+    if steps > lim.value:
+        return (f"{duration:g} s at dt {dt:g} s is {steps:.3g} steps, more than {lim.text()}")
+    return None
 
 
 def parse_scenario(text: str, file: str = "<string>") -> Scenario:
     """Validate scenario YAML text; ``file`` is only used in error messages and ``sc.path``."""
+    if len(text) > 4 * (1 << 20):  # the file limit, for text handed in directly
+        raise ConfigError(file, "<root>", "text larger than a hand-written scenario can be")
     try:
-        doc = yaml.safe_load(text)
+        doc = load_yaml(text)
+    except YamlTooBig as exc:
+        raise ConfigError(file, "<root>", f"not usable YAML: {exc}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
@@ -543,15 +561,20 @@ class _Parser:
 
     # -- scalars ------------------------------------------------------------------------------
     def number(self, v: Any, key: str, *, min: float | None = None, gt: float | None = None,
-               max: float | None = None, lt: float | None = None, optional: bool = False
-               ) -> float | None:
+               max: float | Limit | None = None, lt: float | None = None, optional: bool = False,
+               limit: str | None = None) -> float | None:
         if v is None and optional:
             return None
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise self.fail(key, f"expected a number, got {_type_name(v)} {v!r}")
-        x = float(v)
+            raise self.fail(key, f"expected a number, got {_type_name(v)} {short(v)}")
+        try:
+            x = float(v)
+        except OverflowError:  # an integer literal of hundreds of digits
+            raise self.fail(key, f"must be finite, got an integer of {len(str(v))} digits") from None
         if not math.isfinite(x):
             raise self.fail(key, f"must be finite, got {v!r}")
+        if limit is not None and abs(x) > LIMITS[limit].value:
+            raise self.fail(key, f"must be <= {LIMITS[limit].text()} in size, got {v!r}")
         if min is not None and x < min:
             raise self.fail(key, f"must be >= {min:g}, got {v!r}" + (
                 " (negative)" if min == 0 else ""))
@@ -563,26 +586,31 @@ class _Parser:
             raise self.fail(key, f"must be < {lt:g}, got {v!r}")
         return x
 
-    def integer(self, v: Any, key: str, *, min: int | None = None, max: int | None = None) -> int:
+    def integer(self, v: Any, key: str, *, min: int | None = None, max: int | None = None,
+                limit: str | None = None) -> int:
         if isinstance(v, bool) or not isinstance(v, int):
             if isinstance(v, float) and v.is_integer():
                 v = int(v)
             else:
-                raise self.fail(key, f"expected an integer, got {_type_name(v)} {v!r}")
+                raise self.fail(key, f"expected an integer, got {_type_name(v)} {short(v)}")
         if min is not None and v < min:
-            raise self.fail(key, f"must be >= {min}, got {v}")
+            raise self.fail(key, f"must be >= {min}, got {short(v)}")
+        if limit is not None and v > LIMITS[limit].value:
+            raise self.fail(key, f"must be <= {LIMITS[limit].text()}, got {short(v)}")
         if max is not None and v > max:
-            raise self.fail(key, f"must be <= {max}, got {v}")
+            raise self.fail(key, f"must be <= {max}, got {short(v)}")
         return v
 
     def boolean(self, v: Any, key: str) -> bool:
         if not isinstance(v, bool):
-            raise self.fail(key, f"expected true or false, got {_type_name(v)} {v!r}")
+            raise self.fail(key, f"expected true or false, got {_type_name(v)} {short(v)}")
         return v
 
     def string(self, v: Any, key: str) -> str:
         if not isinstance(v, str) or not v.strip():
-            raise self.fail(key, f"expected a non-empty string, got {_type_name(v)} {v!r}")
+            raise self.fail(key, f"expected a non-empty string, got {_type_name(v)} {short(v)}")
+        if len(v) > LIMITS["text_chars"].value:
+            raise self.fail(key, f"{len(v)} characters, more than {LIMITS['text_chars'].text()}")
         return v
 
     def choice(self, v: Any, key: str, names: Iterable[Any]) -> Any:
@@ -591,15 +619,16 @@ class _Parser:
             return v
         listed = ", ".join(str(n) for n in names)
         close = difflib.get_close_matches(v, [str(n) for n in names], n=1, cutoff=0.6) \
-            if isinstance(v, str) else []
+            if isinstance(v, str) and len(v) < 100 else []
         hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise self.fail(key, f"unknown value {v!r}{hint}; choose one of: {listed}")
+        raise self.fail(key, f"unknown value {short(v)}{hint}; choose one of: {listed}")
 
     def point(self, v: Any, key: str) -> Point:
         if not isinstance(v, (list, tuple)) or len(v) != 2:
             got = f"{len(v)} numbers" if isinstance(v, (list, tuple)) else _type_name(v)
             raise self.fail(key, f"expected a point [x, y], got {got}")
-        return (self.number(v[0], f"{key}[0]"), self.number(v[1], f"{key}[1]"))
+        return (self.number(v[0], f"{key}[0]", limit="length_m"),
+                self.number(v[1], f"{key}[1]", limit="length_m"))
 
     def points(self, v: Any, key: str, rows: int, what: str) -> tuple[Point, ...]:
         if not isinstance(v, (list, tuple)):
@@ -618,8 +647,8 @@ class _Parser:
     def interval(self, v: Any, key: str) -> tuple[float, float]:
         if not isinstance(v, (list, tuple)) or len(v) != 2:
             raise self.fail(key, "expected an interval [lo, hi]")
-        lo = self.number(v[0], f"{key}[0]")
-        hi = self.number(v[1], f"{key}[1]")
+        lo = self.number(v[0], f"{key}[0]", limit="length_m")
+        hi = self.number(v[1], f"{key}[1]", limit="length_m")
         if lo >= hi:
             raise self.fail(key, f"lo must be < hi, got [{v[0]}, {v[1]}]")
         return (lo, hi)
@@ -629,18 +658,26 @@ class _Parser:
         d = self.mapping(doc, "", DEFAULTS)
         name = self.string(d["name"], "name")
         figure = None if d["figure"] is None else self.string(d["figure"], "figure")
-        description = "" if d["description"] is None else str(d["description"])
+        # checked, never stringified: str() of an arbitrary YAML value can be arbitrarily large
+        description = "" if d["description"] is None else d["description"]
+        if not isinstance(description, str):
+            raise self.fail("description", f"expected a string, got {_type_name(description)}")
+        if len(description) > LIMITS["text_chars"].value:
+            raise self.fail("description", f"{len(description)} characters, more than "
+                                           f"{LIMITS['text_chars'].text()}")
         algorithm = self.choice(d["algorithm"], "algorithm", ALGORITHMS)
         signal = self.signal(d["signal"])
-        obstacle_radius = self.number(d["obstacle_radius"], "obstacle_radius", min=0.0)
+        obstacle_radius = self.number(d["obstacle_radius"], "obstacle_radius", min=0.0,
+                                      limit="length_m")
         obstacles = self.obstacles(d["obstacles"], obstacle_radius)
         agents = self.agents(d["agents"])
         gains = self.gains(d["gains"])
-        memory = self.integer(d["memory"], "memory", min=0)
-        spacing = self.number(d["min_sample_spacing"], "min_sample_spacing", min=0.0)
+        memory = self.integer(d["memory"], "memory", min=0, limit="memory")
+        spacing = self.number(d["min_sample_spacing"], "min_sample_spacing", min=0.0,
+                              limit="length_m")
         norm = self.normalisation(d["normalisation"])
         avoidance = self.avoidance(d["avoidance"])
-        max_speed = self.number(d["max_speed"], "max_speed", gt=0.0)
+        max_speed = self.number(d["max_speed"], "max_speed", gt=0.0, limit="speed_mps")
         boundary = self.boundary(d["boundary"])
         safety = self.safety(d["safety"], agents.count)
         dynamics = self.dynamics(d["dynamics"])
@@ -657,7 +694,45 @@ class _Parser:
             comms=comms, compensation=compensation, reference=reference, sim=sim, success=success, raw=doc,
         )
         self.cross_checks(sc)
-        return sc
+        import dataclasses
+
+        return dataclasses.replace(sc, warnings=tuple(f"{self.file}: {k}: {w}"
+                                                      for k, w in self.degenerate(sc)))
+
+    def degenerate(self, sc: Scenario) -> list[tuple[str, str]]:
+        """(key, what the swarm cannot do) for swarms too small or too flat for the least
+        squares gradient of 2.2.1: it needs two independent directions among the agent's own
+        samples and its neighbours' positions."""
+        from companion.sim.metrics import FALLBACK_TOLERANCE_M
+
+        n = sc.agents.count
+        out = []
+        if n == 1:
+            out.append(("agents.count", "one agent: no neighbours, its gradient estimate has only "
+                                        "its own samples and it starts at rest with one, so the "
+                                        "gradient is never valid and it holds its place"))
+            if sc.success.tolerance_m is None:
+                out.append(("success.tolerance_m",
+                            f"not given, and eps of [14] needs a connected graph of two or more "
+                            f"agents: located is judged within {FALLBACK_TOLERANCE_M:g} m"))
+        elif n == 2:
+            more = ("with memory 0 the gradient is never valid and they hold their place"
+                    if sc.memory == 0 else
+                    "until their own past samples (memory) add a direction, so some trials "
+                    "may never move")
+            out.append(("agents.count", "two agents: their positions span a single line, the "
+                                        f"least-squares gradient has rank 1 {more}"))
+        else:
+            starts = np.asarray(sc.start_positions(), dtype=float)
+            centred = starts - starts.mean(axis=0)
+            sv = np.linalg.svd(centred, compute_uv=False)
+            if sv[-1] <= 1e-9 * max(float(sv[0]), 1e-12):
+                key = ("agents.positions" if sc.agents.positions is not None else
+                       "agents.offsets" if sc.agents.formation == "list" else "agents.formation")
+                out.append((key, f"the {n} agents start on one line: the least-squares gradient "
+                                 "sees only the direction along it until their own samples "
+                                 "(memory) leave it, so trials may never move"))
+        return out
 
     def signal(self, v: Any) -> SignalSpec:
         d = self.mapping(v, "signal", DEFAULTS["signal"])
@@ -674,9 +749,9 @@ class _Parser:
                 )
         return SignalSpec(
             kind=kind, target=target, P=P,
-            amplitude=self.number(d["amplitude"], "signal.amplitude", gt=0.0),
-            width_m=self.number(d["width_m"], "signal.width_m", gt=0.0),
-            noise_std=self.number(d["noise_std"], "signal.noise_std", min=0.0),
+            amplitude=self.number(d["amplitude"], "signal.amplitude", gt=0.0, limit="signal"),
+            width_m=self.number(d["width_m"], "signal.width_m", gt=0.0, limit="length_m"),
+            noise_std=self.number(d["noise_std"], "signal.noise_std", min=0.0, limit="signal"),
         )
 
     def matrix2(self, v: Any, key: str) -> Matrix2:
@@ -689,7 +764,8 @@ class _Parser:
             if not isinstance(r, (list, tuple)) or len(r) != 2:
                 n = len(r) if isinstance(r, (list, tuple)) else _type_name(r)
                 raise self.fail(f"{key}[{i}]", f"has {n} columns, expected 2")
-            rows.append((self.number(r[0], f"{key}[{i}][0]"), self.number(r[1], f"{key}[{i}][1]")))
+            rows.append((self.number(r[0], f"{key}[{i}][0]", limit="signal"),
+                         self.number(r[1], f"{key}[{i}][1]", limit="signal")))
         return (rows[0], rows[1])
 
     def obstacles(self, v: Any, default_radius: float) -> tuple[ObstacleSpec, ...]:
@@ -697,13 +773,15 @@ class _Parser:
             return ()
         if not isinstance(v, list):
             raise self.fail("obstacles", f"expected a list of obstacles, got {_type_name(v)}")
+        if len(v) > LIMITS["obstacles"].value:
+            raise self.fail("obstacles", f"{len(v)} obstacles, more than {LIMITS['obstacles'].text()}")
         out = []
         for i, item in enumerate(v):
             key = f"obstacles[{i}]"
             if isinstance(item, dict):
                 d = self.mapping(item, key, {"at": REQUIRED, "radius": default_radius})
                 at = self.point(d["at"], f"{key}.at")
-                radius = self.number(d["radius"], f"{key}.radius", min=0.0)
+                radius = self.number(d["radius"], f"{key}.radius", min=0.0, limit="length_m")
             else:
                 at = self.point(item, key)
                 radius = default_radius
@@ -712,9 +790,9 @@ class _Parser:
 
     def agents(self, v: Any) -> AgentsSpec:
         d = self.mapping(v, "agents", DEFAULTS["agents"])
-        count = self.integer(d["count"], "agents.count", min=1)
+        count = self.integer(d["count"], "agents.count", min=1, limit="agents")
         formation = self.choice(d["formation"], "agents.formation", FORMATIONS)
-        radius = self.number(d["radius"], "agents.radius", min=0.0)
+        radius = self.number(d["radius"], "agents.radius", min=0.0, limit="length_m")
         if formation == "asymmetric4" and count != 4:
             raise self.fail("agents.count", f"formation asymmetric4 ([16]) has 4 agents, got {count}")
         offsets = None
@@ -742,10 +820,11 @@ class _Parser:
         return AgentsSpec(
             count=count, formation=formation, radius=radius, start=start, positions=positions,
             start_groups=groups, offsets=offsets,
-            agent_radius=self.number(d["agent_radius"], "agents.agent_radius", min=0.0),
-            omega=self.number(d["omega"], "agents.omega"),
+            agent_radius=self.number(d["agent_radius"], "agents.agent_radius", min=0.0,
+                                     limit="length_m"),
+            omega=self.number(d["omega"], "agents.omega", limit="rate_radps"),
             center=center,
-            center_gain=self.number(d["center_gain"], "agents.center_gain", min=0.0),
+            center_gain=self.number(d["center_gain"], "agents.center_gain", min=0.0, limit="gain"),
         )
 
     def start_groups(self, v: Any, count: int) -> tuple[StartGroup, ...]:
@@ -778,8 +857,8 @@ class _Parser:
     def gains(self, v: Any) -> GainsSpec:
         d = self.mapping(v, "gains", DEFAULTS["gains"])
         return GainsSpec(
-            alpha=self.number(d["alpha"], "gains.alpha", min=0.0),
-            beta=self.number(d["beta"], "gains.beta", min=0.0),
+            alpha=self.number(d["alpha"], "gains.alpha", min=0.0, limit="gain"),
+            beta=self.number(d["beta"], "gains.beta", min=0.0, limit="gain"),
             formation_switching=self.boolean(d["formation_switching"], "gains.formation_switching"),
         )
 
@@ -789,15 +868,15 @@ class _Parser:
         d = self.mapping(v, "normalisation", DEFAULTS["normalisation"])
         return NormalisationSpec(
             strategy=self.choice(d["strategy"], "normalisation.strategy", NORMALISATIONS),
-            threshold=self.number(d["threshold"], "normalisation.threshold", gt=0.0),
+            threshold=self.number(d["threshold"], "normalisation.threshold", gt=0.0, limit="signal"),
         )
 
     def avoidance(self, v: Any) -> AvoidanceSpec:
         d = self.mapping(v, "avoidance", DEFAULTS["avoidance"])
         return AvoidanceSpec(
-            kappa=self.number(d["kappa"], "avoidance.kappa", gt=0.0),
-            h=self.number(d["h"], "avoidance.h", gt=0.0),
-            rho=self.number(d["rho"], "avoidance.rho", gt=0.0),
+            kappa=self.number(d["kappa"], "avoidance.kappa", gt=0.0, limit="length_m"),
+            h=self.number(d["h"], "avoidance.h", gt=0.0, limit="length_m"),
+            rho=self.number(d["rho"], "avoidance.rho", gt=0.0, limit="area_m2"),
             mu=self.number(d["mu"], "avoidance.mu", gt=0.0, lt=1.0),
             barrier=self.choice(d["barrier"], "avoidance.barrier", BARRIERS),
             signal_scaling=self.boolean(d["signal_scaling"], "avoidance.signal_scaling"),
@@ -817,30 +896,37 @@ class _Parser:
         roe = b["radius_of_effect"]
         if isinstance(roe, dict):
             r = self.mapping(roe, "safety.boundary.radius_of_effect", {"x": REQUIRED, "y": REQUIRED})
-            roe_xy = (self.number(r["x"], "safety.boundary.radius_of_effect.x", gt=0.0),
-                      self.number(r["y"], "safety.boundary.radius_of_effect.y", gt=0.0))
+            roe_xy = (self.number(r["x"], "safety.boundary.radius_of_effect.x", gt=0.0,
+                                  limit="length_m"),
+                      self.number(r["y"], "safety.boundary.radius_of_effect.y", gt=0.0,
+                                  limit="length_m"))
         else:
-            x = self.number(roe, "safety.boundary.radius_of_effect", gt=0.0)
+            x = self.number(roe, "safety.boundary.radius_of_effect", gt=0.0, limit="length_m")
             roe_xy = (x, x)
         agents = None
         if b["agents"] is not None:
             if not isinstance(b["agents"], list):
                 raise self.fail("safety.boundary.agents", "expected a list of agent indices or null")
+            if len(b["agents"]) > count:
+                raise self.fail("safety.boundary.agents", f"{len(b['agents'])} entries for {count} agents")
             agents = tuple(self.integer(i, "safety.boundary.agents", min=0) for i in b["agents"])
             for i in agents:
                 if i >= count:
                     raise self.fail("safety.boundary.agents", f"agent index {i} >= agents.count {count}")
         boundary = BoundarySafetySpec(
             radius_of_effect=roe_xy,
-            gain=self.number(b["gain"], "safety.boundary.gain", min=0.0),
-            safety_radius=self.number(b["safety_radius"], "safety.boundary.safety_radius", min=0.0),
+            gain=self.number(b["gain"], "safety.boundary.gain", min=0.0, limit="gain"),
+            safety_radius=self.number(b["safety_radius"], "safety.boundary.safety_radius", min=0.0,
+                                      limit="length_m"),
             agents=agents,
         )
         n = self.mapping(d["noncollision"], "safety.noncollision", DEFAULTS["safety"]["noncollision"])
         nc = NonCollisionSpec(
-            danger_zone=self.number(n["danger_zone"], "safety.noncollision.danger_zone", gt=0.0),
-            safety_radius=self.number(n["safety_radius"], "safety.noncollision.safety_radius", min=0.0),
-            gain=self.number(n["gain"], "safety.noncollision.gain", min=0.0),
+            danger_zone=self.number(n["danger_zone"], "safety.noncollision.danger_zone", gt=0.0,
+                                    limit="length_m"),
+            safety_radius=self.number(n["safety_radius"], "safety.noncollision.safety_radius", min=0.0,
+                                      limit="length_m"),
+            gain=self.number(n["gain"], "safety.noncollision.gain", min=0.0, limit="gain"),
         )
         if nc.safety_radius >= nc.danger_zone:
             raise self.fail("safety.noncollision.safety_radius",
@@ -860,13 +946,15 @@ class _Parser:
         d = self.mapping(v, "compensation", DEFAULTS["compensation"])
         out = CompensationSpec(
             enabled=self.boolean(d["enabled"], "compensation.enabled"),
-            prior_delay_s=self.number(d["prior_delay_s"], "compensation.prior_delay_s", min=0.0),
+            prior_delay_s=self.number(d["prior_delay_s"], "compensation.prior_delay_s", min=0.0,
+                                      max=10.0),
             prior_lag_s=self.number(d["prior_lag_s"], "compensation.prior_lag_s", min=0.0, max=10.0),
             max_delay_s=self.number(d["max_delay_s"], "compensation.max_delay_s", gt=0.0, max=10.0),
             estimate=self.boolean(d["estimate"], "compensation.estimate"),
             neighbour_horizon_s=self.number(d["neighbour_horizon_s"],
                                             "compensation.neighbour_horizon_s", min=0.0, max=10.0),
-            braking_decel=self.number(d["braking_decel"], "compensation.braking_decel", gt=0.0))
+            braking_decel=self.number(d["braking_decel"], "compensation.braking_decel", gt=0.0,
+                                      limit="accel_mps2"))
         if out.prior_delay_s > out.max_delay_s:
             raise self.fail("compensation.prior_delay_s",
                             f"must be <= max_delay_s ({out.max_delay_s:g} s), got {out.prior_delay_s:g}")
@@ -875,7 +963,7 @@ class _Parser:
     def comms(self, v: Any) -> CommsSpec:
         d = self.mapping(v, "comms", DEFAULTS["comms"])
         graph = self.choice(d["graph"], "comms.graph", COMM_GRAPHS)
-        range_m = self.number(d["range_m"], "comms.range_m", gt=0.0, optional=True)
+        range_m = self.number(d["range_m"], "comms.range_m", gt=0.0, optional=True, limit="length_m")
         if graph == "range" and range_m is None:
             raise self.fail("comms.range_m", "graph: range needs range_m [m]")
         return CommsSpec(graph=graph, range_m=range_m,
@@ -893,23 +981,26 @@ class _Parser:
             kind=self.choice(d["kind"], "reference.kind", REFERENCE_KINDS),
             center=self.point(d["center"], "reference.center"),
             semi_axes=axes,
-            period_s=self.number(d["period_s"], "reference.period_s", gt=0.0),
-            gain=self.number(d["gain"], "reference.gain", min=0.0),
+            period_s=self.number(d["period_s"], "reference.period_s", gt=0.0, limit="period_s"),
+            gain=self.number(d["gain"], "reference.gain", min=0.0, limit="gain"),
         )
 
     def sim(self, v: Any) -> SimSpec:
         d = self.mapping(v, "sim", DEFAULTS["sim"])
-        dt = self.number(d["dt"], "sim.dt", gt=0.0)
+        dt = self.number(d["dt"], "sim.dt", gt=0.0, max=1.0)
         duration = self.number(d["duration"], "sim.duration", gt=0.0)
         if dt > duration:
             raise self.fail("sim.dt", f"must be <= sim.duration ({duration:g} s), got {dt:g}")
+        problem = steps_problem(duration, dt)
+        if problem:
+            raise self.fail("sim.duration", problem)
         perturb = d["perturb"]
         if not isinstance(perturb, list):
             raise self.fail("sim.perturb", f"expected a list drawn from {list(PERTURB_TARGETS)}")
         return SimSpec(
             dt=dt, duration=duration,
-            trials=self.integer(d["trials"], "sim.trials", min=1),
-            perturbation=self.number(d["perturbation"], "sim.perturbation", min=0.0),
+            trials=self.integer(d["trials"], "sim.trials", min=1, limit="trials"),
+            perturbation=self.number(d["perturbation"], "sim.perturbation", min=0.0, limit="length_m"),
             perturb=tuple(self.choice(p, f"sim.perturb[{i}]", PERTURB_TARGETS)
                           for i, p in enumerate(perturb)),
             seed=self.integer(d["seed"], "sim.seed", min=0),
@@ -918,8 +1009,9 @@ class _Parser:
     def success(self, v: Any) -> SuccessSpec:
         d = self.mapping(v, "success", DEFAULTS["success"])
         return SuccessSpec(
-            tolerance_m=self.number(d["tolerance_m"], "success.tolerance_m", gt=0.0, optional=True),
-            rest_speed=self.number(d["rest_speed"], "success.rest_speed", gt=0.0),
+            tolerance_m=self.number(d["tolerance_m"], "success.tolerance_m", gt=0.0, optional=True,
+                                    limit="length_m"),
+            rest_speed=self.number(d["rest_speed"], "success.rest_speed", gt=0.0, limit="speed_mps"),
         )
 
     # -- checks across sections -------------------------------------------------------------
@@ -933,11 +1025,14 @@ class _Parser:
             for i, o in enumerate(sc.obstacles):
                 if not b.contains(o.at):
                     raise self.fail(f"obstacles[{i}]", f"{list(o.at)} is outside the boundary")
-        for i, o in enumerate(sc.obstacles):
-            for j in range(i):
-                p = sc.obstacles[j].at
-                if math.dist(o.at, p) < 1e-9:
-                    raise self.fail(f"obstacles[{i}]", f"same point as obstacles[{j}]")
+        # vectorised: at the limits of agents and obstacles a Python double loop takes seconds
+        ob = np.asarray([o.at for o in sc.obstacles], dtype=float).reshape(-1, 2)
+        if len(ob) > 1:
+            d2 = ((ob[:, None] - ob[None]) ** 2).sum(axis=2)
+            same = np.argwhere(np.tril(d2 < 1e-18, -1))
+            if len(same):
+                i, j = (int(x) for x in same[0])
+                raise self.fail(f"obstacles[{i}]", f"same point as obstacles[{j}]")
         if sc.safety.version == 0 and sc.safety.boundary.agents is not None:
             raise self.fail("safety.boundary.agents", "safety.version is 0 (off)")
         if sc.agents.formation == "rotating_circle" and sc.agents.omega == 0.0:
@@ -954,12 +1049,16 @@ class _Parser:
             starts = sc.start_positions()
         except ValueError as exc:  # the control core refused the formation
             raise self.fail("agents.formation", str(exc)) from None
-        for i, p in enumerate(starts):
-            for k, o in enumerate(sc.obstacles):
-                if math.dist(p, o.at) < o.radius + sc.agents.agent_radius:
-                    where = f"{key}[{i}]" if key == "agents.positions" else key
-                    raise self.fail(where, f"agent {i} starts at {[round(float(v), 3) for v in p]}, "
-                                           f"inside obstacles[{k}] at {list(o.at)}")
+        if len(ob):
+            reach = np.asarray([o.radius for o in sc.obstacles]) + sc.agents.agent_radius
+            dist = np.sqrt(((np.asarray(starts)[:, None] - ob[None]) ** 2).sum(axis=2))
+            inside = np.argwhere(dist < reach[None])
+            if len(inside):
+                i, k = (int(x) for x in inside[0])
+                p = starts[i]
+                where = f"{key}[{i}]" if key == "agents.positions" else key
+                raise self.fail(where, f"agent {i} starts at {[round(float(v), 3) for v in p]}, "
+                                       f"inside obstacles[{k}] at {list(sc.obstacles[k].at)}")
         if sc.sim.dt * 2 > sc.sim.duration:
             raise self.fail("sim.duration", "shorter than two time steps")
 
@@ -1090,6 +1189,8 @@ if __name__ == "__main__":  # python -m companion.scenario [--defaults | FILE...
         try:
             s = load_scenario(a)
             print(f"{a}: ok ({s.name}, {s.agents.count} agents, {len(s.obstacles)} obstacles)")
+            for w in s.warnings:
+                print(f"warning: {w}", file=sys.stderr)
             for line in s.delay_margins().lines():
                 print(f"  {line}")
         except ConfigError as e:

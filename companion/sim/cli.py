@@ -43,6 +43,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="batched: all trials at once (fast); per_agent: every agent through "
                              "its own AgentController, as flight runs it (slow, a cross-check)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    parser.add_argument("--max-memory", default=None, metavar="SIZE",
+                        help="refuse a run estimated to need more memory than this, e.g. 4G or "
+                             "512M (default 4G)")
+    parser.add_argument("--max-time", type=float, default=None, metavar="SECONDS",
+                        help="refuse a run estimated to take longer than this (default a day)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,7 +67,16 @@ def run(args: argparse.Namespace) -> int:
     if not args.json:
         for w in warnings:
             print(f"warning: {w}", file=sys.stderr)
+    for w in scenario.warnings:
+        warnings.append(w)
+        if not args.json:
+            print(f"warning: {w}", file=sys.stderr)
     trials = scenario.sim.trials
+    try:
+        _check_budget(args, scenario)
+    except ConfigError as err:
+        print(err, file=sys.stderr)
+        return EXIT_UNUSABLE
     progress = None
     if not args.no_progress and sys.stderr.isatty():
         progress = _ProgressBar(f"{scenario.name} (algorithm {algorithm})")
@@ -72,6 +86,10 @@ def run(args: argparse.Namespace) -> int:
                           progress=progress, engine=args.engine)
     except ConfigError as err:  # the control core refused a combination of the file's keys
         print(err, file=sys.stderr)
+        return EXIT_UNUSABLE
+    except MemoryError:  # the estimate was short of what this machine can give
+        print(f"{scenario.path}: <root>: out of memory during the run (lower agents.count, "
+              f"sim.trials or --max-memory)", file=sys.stderr)
         return EXIT_UNUSABLE
     finally:
         if progress is not None:
@@ -108,7 +126,8 @@ def run(args: argparse.Namespace) -> int:
 def _load(args: argparse.Namespace):
     import dataclasses
 
-    from companion.scenario import load_scenario
+    from companion.limits import LIMITS
+    from companion.scenario import load_scenario, steps_problem
 
     sc = load_scenario(args.scenario)
     if args.algorithm is not None:
@@ -117,6 +136,9 @@ def _load(args: argparse.Namespace):
     if args.trials is not None:
         if args.trials < 1:
             raise ConfigError(args.scenario, "--trials", f"must be >= 1, got {args.trials}")
+        if args.trials > LIMITS["trials"].value:
+            raise ConfigError(args.scenario, "--trials",
+                              f"must be <= {LIMITS['trials'].text()}, got {args.trials}")
         sim = dataclasses.replace(sim, trials=args.trials)
     if args.seed is not None:
         if args.seed < 0:
@@ -126,10 +148,39 @@ def _load(args: argparse.Namespace):
         if not (math.isfinite(args.duration) and args.duration >= 2 * sim.dt):
             raise ConfigError(args.scenario, "--duration",
                               f"must be a number of seconds >= 2 dt ({2 * sim.dt:g}), got {args.duration}")
+        problem = steps_problem(args.duration, sim.dt)
+        if problem:
+            raise ConfigError(args.scenario, "--duration", problem)
         sim = dataclasses.replace(sim, duration=args.duration)
     # the control core validates its own combinations: surface them as scenario errors now
     sc.control_params(sc.algorithm)
     return dataclasses.replace(sc, sim=sim)
+
+
+def _check_budget(args: argparse.Namespace, scenario) -> None:
+    """Refuse (ConfigError) a run whose estimated memory or time is over the limits, before
+    the engine allocates anything."""
+    from companion.sim.budget import (DEFAULT_MAX_MEMORY, DEFAULT_MAX_TIME_S, estimate,
+                                      fmt_bytes, fmt_seconds, parse_bytes)
+
+    try:
+        max_memory = DEFAULT_MAX_MEMORY if args.max_memory is None else parse_bytes(args.max_memory)
+    except ValueError as exc:
+        raise ConfigError(args.scenario, "--max-memory", str(exc)) from None
+    max_time = DEFAULT_MAX_TIME_S if args.max_time is None else args.max_time
+    if not (math.isfinite(max_time) and max_time > 0):
+        raise ConfigError(args.scenario, "--max-time", f"must be a positive number of seconds, "
+                                                      f"got {args.max_time}")
+    steps = int(round(scenario.sim.duration / scenario.sim.dt))
+    est = estimate(scenario, trials=scenario.sim.trials, steps=steps, engine=args.engine)
+    what = (f"{scenario.agents.count} agents x {scenario.sim.trials} trials x {steps} steps, "
+            f"{len(scenario.obstacles)} obstacles: {est.text()}")
+    if est.bytes > max_memory:
+        raise ConfigError(scenario.path, "<root>", f"{what}; over --max-memory {fmt_bytes(max_memory)} "
+                                                   "(lower agents.count or sim.trials, or raise it)")
+    if est.seconds > max_time:
+        raise ConfigError(scenario.path, "<root>", f"{what}; over --max-time {fmt_seconds(max_time)} "
+                                                   "(shorten sim.duration, or raise it)")
 
 
 def _jsonable(v):
