@@ -5,8 +5,8 @@ zeros must give one line ``FILE: KEY: PROBLEM`` at load, not an hour of swapping
 are far above anything a lab flies or simulates, so they only ever stop a mistake. They are
 written down once, here: the loaders check against them and their messages quote them.
 
-``load_yaml(text)`` is ``yaml.safe_load`` without aliases (``*name``: one short line may expand
-to gigabytes) and with a cap on nesting depth (the parser recurses); files are read through
+``load_yaml(text)`` is ``yaml.safe_load`` with aliases capped (``*name``: one short line may
+expand to gigabytes) and with a cap on nesting depth (the parser recurses); files are read through
 ``read_text`` which stops at :data:`MAX_FILE_BYTES` (a device file or a log never ends).
 """
 
@@ -53,6 +53,7 @@ LIMITS: dict[str, Limit] = {
 
 MAX_FILE_BYTES = 1 << 20  # a scenario with every limit reached is far smaller
 MAX_YAML_DEPTH = 32  # nesting of mappings and lists; the files use four or five levels
+MAX_YAML_NODES = 100_000  # values in a document, aliases expanded; at every limit far fewer
 
 
 def limit(name: str) -> Limit:
@@ -60,23 +61,44 @@ def limit(name: str) -> Limit:
 
 
 class _BoundedLoader(yaml.SafeLoader):
-    """SafeLoader that refuses aliases and deep nesting, before anything is constructed."""
+    """SafeLoader that bounds what aliases can expand to, and the nesting, before anything is
+    constructed. An alias (``*name``) is allowed (``yaml.safe_dump`` writes them for shared
+    values) but counts as a copy of its anchor's whole tree: when the document, so expanded,
+    has more than MAX_YAML_NODES values, or an alias refers to its own enclosing node, it is
+    refused. Every later walk (the parser, a ``str()`` in an error) is then bounded too."""
 
     def compose_node(self, parent, index):  # noqa: D102 (PyYAML's hook)
+        sizes = self.__dict__.setdefault("_sizes", {})
         if self.check_event(yaml.AliasEvent):
             event = self.peek_event()
-            raise yaml.composer.ComposerError(
-                None, None, f"aliases (*{event.anchor}) are not accepted: write the value out",
-                event.start_mark)
+            node = self.anchors.get(event.anchor)
+            if node is not None and id(node) not in sizes:
+                raise yaml.composer.ComposerError(
+                    None, None, f"alias *{event.anchor} refers to its own enclosing value",
+                    event.start_mark)
+            return super().compose_node(parent, index)
         depth = getattr(self, "_depth", 0)
         if depth >= MAX_YAML_DEPTH:
             raise yaml.composer.ComposerError(
                 None, None, f"nested deeper than {MAX_YAML_DEPTH} levels", self.peek_event().start_mark)
         self._depth = depth + 1
+        start = self.peek_event().start_mark
         try:
-            return super().compose_node(parent, index)
+            node = super().compose_node(parent, index)
         finally:
             self._depth = depth
+        if isinstance(node, yaml.SequenceNode):
+            size = 1 + sum(sizes.get(id(c), 1) for c in node.value)
+        elif isinstance(node, yaml.MappingNode):
+            size = 1 + sum(sizes.get(id(k), 1) + sizes.get(id(v), 1) for k, v in node.value)
+        else:
+            size = 1
+        if size > MAX_YAML_NODES:
+            raise yaml.composer.ComposerError(
+                None, None, f"expands to more than {MAX_YAML_NODES} values (aliases count as "
+                            "copies of what they refer to)", start)
+        sizes[id(node)] = size
+        return node
 
 
 class YamlTooBig(ValueError):
@@ -84,7 +106,7 @@ class YamlTooBig(ValueError):
 
 
 def load_yaml(text: str) -> Any:
-    """``yaml.safe_load`` without aliases, with bounded nesting. Raises ``yaml.YAMLError``, or
+    """``yaml.safe_load`` with aliases capped, with bounded nesting. Raises ``yaml.YAMLError``, or
     ``YamlTooBig`` for a literal Python refuses to convert (an integer of thousands of digits)."""
     loader = _BoundedLoader(text)
     try:
@@ -118,4 +140,5 @@ def short(v: Any, width: int = 60) -> str:
 if __name__ == "__main__":  # python -m companion.limits
     for k, lim in LIMITS.items():
         print(f"{k:12s} <= {lim.text()}")
-    print(f"{'file':12s} <= {MAX_FILE_BYTES} bytes; YAML nesting <= {MAX_YAML_DEPTH}; no aliases")
+    print(f"{'file':12s} <= {MAX_FILE_BYTES} bytes; YAML nesting <= {MAX_YAML_DEPTH}, "
+          f"<= {MAX_YAML_NODES} values with aliases expanded")

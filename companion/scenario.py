@@ -987,7 +987,7 @@ class _Parser:
 
     def sim(self, v: Any) -> SimSpec:
         d = self.mapping(v, "sim", DEFAULTS["sim"])
-        dt = self.number(d["dt"], "sim.dt", gt=0.0, max=1.0)
+        dt = self.number(d["dt"], "sim.dt", gt=0.0)
         duration = self.number(d["duration"], "sim.duration", gt=0.0)
         if dt > duration:
             raise self.fail("sim.dt", f"must be <= sim.duration ({duration:g} s), got {dt:g}")
