@@ -22,6 +22,7 @@ GIB = 1 << 30
 DEFAULT_MAX_MEMORY = 4 * GIB  # a quarter of a small lab workstation
 DEFAULT_MAX_TIME_S = 24 * 3600.0  # a day: longer is a mistake in the file or the flags
 
+_BASE = 16 << 20  # the interpreter's and the engine's own tables, whatever the batch [B]
 _PER_AGENT_TRIAL = 1536  # law state, dynamics, messages, metrics [B]
 _PER_GRID = 240  # compensation estimator, per candidate dead time [B]
 _PER_HISTORY = 112  # compensation command history, per entry [B]
@@ -96,6 +97,7 @@ def estimate(scenario, *, trials: int, steps: int, engine: str = "batched") -> E
     per_nt += 8 * 7 * ring + 8 * 3 * scenario.memory
     lossy = scenario.comms.graph != "all_to_all" or scenario.comms.drop_rate > 0
     parts = {
+        "base": _BASE,
         "agents x trials": nt * per_nt,
         "pairs x trials": n * n * t * (_PER_PAIR + (_PER_PAIR_LOSSY if lossy else 0)) + n * n * 24,
         "obstacles x agents x trials": m * nt * _PER_OBSTACLE,
