@@ -236,8 +236,8 @@ class _Reader:
             value = [value]
         if not isinstance(value, list):
             raise self.fail(name, f"must be a list of strings, got {short(value)}")
-        if len(value) > LIMITS["members"].value:
-            raise self.fail(name, f"{len(value)} entries, more than {LIMITS['members'].text()}")
+        if len(value) > LIMITS["list_items"].value:
+            raise self.fail(name, f"{len(value)} entries, more than {LIMITS['list_items'].text()}")
         for i, item in enumerate(value):
             if not isinstance(item, str) or (pattern is not None and not pattern.match(item)):
                 raise ConfigError(self.file, f"{self.key(name)}[{i}]",

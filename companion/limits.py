@@ -48,6 +48,7 @@ LIMITS: dict[str, Limit] = {
     "period_s": Limit(1.0e6, "s", "a reference lap longer than any run"),
     "timeout_s": Limit(86_400.0, "s", "a day; a longer wait is a mistake"),
     "members": Limit(1024, "members", "the swarm's slots"),
+    "list_items": Limit(1024, "entries", "a list in a drone config, at most one per slot"),
     "text_chars": Limit(10_000, "characters", "free text such as description"),
 }
 

@@ -22,6 +22,7 @@ import yaml
 
 from companion.config import DroneConfig, check_against_scenario, load_drone_config
 from companion.errors import ConfigError
+from companion.limits import load_yaml, read_text
 from companion.scenario import Scenario, load_scenario
 from companion.swarm.ports import LOOPBACK, SwarmPorts
 
@@ -63,7 +64,7 @@ def resize_scenario(scenario: Scenario, agents: int | None, run_dir: Path) -> tu
             f"{', start groups' if a.start_groups is not None else ''}); "
             f"--agents {agents} works only for circle formations started from one point",
         )
-    raw = copy.deepcopy(scenario.raw) if scenario.raw else yaml.safe_load(Path(scenario.path).read_text())
+    raw = copy.deepcopy(scenario.raw) if scenario.raw else load_yaml(read_text(scenario.path))
     raw.setdefault("agents", {})["count"] = int(agents)
     raw["name"] = f"{scenario.name}-{agents}agents"
     run_dir.mkdir(parents=True, exist_ok=True)
