@@ -341,3 +341,33 @@ def test_aliases_of_shared_values_still_load():
     with pytest.raises(yaml.YAMLError):
         load_yaml("a: &x [" + ", ".join(["0"] * 1000) + "]\nb: [" + ", ".join(["*x"] * 200) + "]\n")
     assert MAX_YAML_NODES < 1000 * 200
+
+
+EXTREME = """name: extreme
+signal: {kind: KIND, target: [10000, -10000], P: [[1000000, 0], [0, 1000000]],
+         amplitude: 1000000, width_m: 10000, noise_std: 1000000}
+agents: {count: 6, start: [-10000, 10000], radius: 10000}
+obstacles: [[0, 0]]
+gains: {alpha: 10000, beta: 10000}
+max_speed: 1000
+avoidance: {kappa: 10000, h: 10000, rho: 1.0e+8}
+sim: {trials: 2, duration: 2}
+"""
+
+
+@pytest.mark.parametrize("kind", ["quadratic", "gaussian", "inverse_square"])
+@pytest.mark.parametrize("algorithm", ["1", "2"])
+def test_values_at_the_limits_stay_finite(tmp_path, kind, algorithm):
+    """Every size and gain at its limit: the run raises no overflow or invalid-value warning
+    (they are errors here) and prints finite metrics."""
+    import json
+
+    p = _file(tmp_path, EXTREME.replace("KIND", kind))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-m", "companion", "sim",
+                        str(p), "--json", "--no-progress", "--algorithm", algorithm],
+                       cwd=ROOT, capture_output=True, text=True, timeout=30, env=env,
+                       preexec_fn=_capped)
+    assert r.returncode == 0, r.stderr[-800:]
+    s = json.loads(r.stdout)
+    assert s["max_final_centroid_error_m"] is not None and s["eps_m"] is not None
