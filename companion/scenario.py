@@ -728,6 +728,7 @@ class _Parser:
             sv = np.linalg.svd(centred, compute_uv=False)
             if sv[-1] <= 1e-9 * max(float(sv[0]), 1e-12):
                 key = ("agents.positions" if sc.agents.positions is not None else
+                       "agents.start_groups" if sc.agents.start_groups is not None else
                        "agents.offsets" if sc.agents.formation == "list" else "agents.formation")
                 out.append((key, f"the {n} agents start on one line: the least-squares gradient "
                                  "sees only the direction along it until their own samples "

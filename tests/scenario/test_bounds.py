@@ -371,3 +371,19 @@ def test_values_at_the_limits_stay_finite(tmp_path, kind, algorithm):
     assert r.returncode == 0, r.stderr[-800:]
     s = json.loads(r.stdout)
     assert s["max_final_centroid_error_m"] is not None and s["eps_m"] is not None
+
+
+def test_collinear_list_formation_warns_on_its_offsets(tmp_path):
+    text = ("name: t\nsignal: {target: [6.0, 0.0]}\n"
+            "agents: {count: 4, formation: list, start: [0, 0],\n"
+            "         offsets: [[0, 0], [0.5, 0], [1, 0], [1.5, 0]]}\n")
+    (w,) = load_scenario(_file(tmp_path, text)).warnings
+    assert ": agents.offsets: the 4 agents start on one line" in w
+
+
+def test_long_delay_rings_at_a_fine_dt_are_in_the_estimate(tmp_path):
+    """A delay of seconds at a dt of a tenth of a millisecond is a ring of a hundred thousand
+    steps per agent and trial: the estimate sees it and the run is refused before it starts."""
+    p = _file(tmp_path, MINIMAL + "dynamics: {delay_s: 10, jitter_s: 10}\n"
+                                  "sim: {dt: 0.0001, duration: 1, trials: 100}\n")
+    _refused(p, "<root>", "--max-memory", "512M", words=["over --max-memory"])
