@@ -8,8 +8,9 @@ The engine steps every agent of every trial at once, so its arrays scale with th
   - per obstacle, agent and trial: the relative positions, modes and box frames;
   - the recording, capped by the engine's RECORD_BUDGET (it decimates beyond it).
 The coefficients are bytes per element of those shapes, measured with tracemalloc on the
-batched engine and rounded up; the time is a rough figure of the same kind, for a refusal of
-runs that would take days, not for planning.
+batched engine and rounded up; the time (per step: agents x trials, pairs x trials, and each
+agent's least squares over its N neighbours, N^3 x trials) is a rough figure of the same kind,
+for a refusal of runs that would take days, not for planning.
 """
 
 from __future__ import annotations
@@ -31,9 +32,11 @@ _PER_PAIR_LOSSY = 96  # the last message kept per sender on a lossy or range gra
 _PER_OBSTACLE = 80  # per (obstacle, agent, trial) [B]
 _PER_RECORDED = 48  # recorded position, its transposed copy and the centroid [B]
 
-_STEP_S = 0.02  # per step, whatever the batch [s]
-_AGENT_TRIAL_S = 13e-6  # per agent and trial and step [s]
-_PAIR_S = 2.5e-6  # per pair and trial and step [s]
+_STEP_S = 1e-3  # per step, whatever the batch [s]
+_AGENT_TRIAL_S = 2e-6  # per agent and trial and step [s]
+_PAIR_S = 0.2e-6  # per pair and trial and step [s]
+# each agent's least squares over its neighbours is a solve over N rows: N^3 per trial and step
+_SOLVE_S = 7e-9
 _OBSTACLE_S = 0.5e-6  # per obstacle, agent and trial and step [s]
 _PER_AGENT_ENGINE_S = 300e-6  # one AgentController step, per agent and trial [s]
 
@@ -59,7 +62,7 @@ def fmt_bytes(n: float) -> str:
 
 def fmt_seconds(s: float) -> str:
     if s >= 86400:
-        return f"{s / 86400:.3g} days"
+        return f"{s / 86400:.3g} d"
     if s >= 3600:
         return f"{s / 3600:.3g} h"
     if s >= 60:
@@ -106,7 +109,8 @@ def estimate(scenario, *, trials: int, steps: int, engine: str = "batched") -> E
     if engine == "per_agent":
         parts["agents x trials"] *= 2
     total = int(sum(parts.values()) * 1.1)
-    per_step = _STEP_S + nt * _AGENT_TRIAL_S + n * n * t * _PAIR_S + m * nt * _OBSTACLE_S
+    per_step = (_STEP_S + nt * _AGENT_TRIAL_S + n * n * t * _PAIR_S + n ** 3 * t * _SOLVE_S
+                + m * nt * _OBSTACLE_S)
     if engine == "per_agent":
         per_step += nt * _PER_AGENT_ENGINE_S
     return Estimate(bytes=total, seconds=steps * per_step, parts=parts)

@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"warning: {w}", file=sys.stderr)
     trials = scenario.sim.trials
     try:
-        _check_budget(args, scenario)
+        est = _check_budget(args, scenario)
     except ConfigError as err:
         print(err, file=sys.stderr)
         return EXIT_UNUSABLE
@@ -103,6 +103,8 @@ def run(args: argparse.Namespace) -> int:
     summary["wall_time_s"] = round(wall_s, 3)
     summary["engine"] = args.engine
     summary["warnings"] = warnings
+    # what the run was expected to cost, beside what it took (to keep the estimate honest)
+    summary["estimate"] = {"memory_bytes": est.bytes, "wall_time_s": round(est.seconds, 3)}
 
     plots: list[str] = []
     if args.plot:
@@ -157,7 +159,7 @@ def _load(args: argparse.Namespace):
     return dataclasses.replace(sc, sim=sim)
 
 
-def _check_budget(args: argparse.Namespace, scenario) -> None:
+def _check_budget(args: argparse.Namespace, scenario):
     """Refuse (ConfigError) a run whose estimated memory or time is over the limits, before
     the engine allocates anything."""
     from companion.sim.budget import (DEFAULT_MAX_MEMORY, DEFAULT_MAX_TIME_S, estimate,
@@ -181,6 +183,7 @@ def _check_budget(args: argparse.Namespace, scenario) -> None:
     if est.seconds > max_time:
         raise ConfigError(scenario.path, "<root>", f"{what}; over --max-time {fmt_seconds(max_time)} "
                                                    "(shorten sim.duration, or raise it)")
+    return est
 
 
 def _jsonable(v):
