@@ -6,8 +6,10 @@ are far above anything a lab flies or simulates, so they only ever stop a mistak
 written down once, here: the loaders check against them and their messages quote them.
 
 ``load_yaml(text)`` is ``yaml.safe_load`` with aliases capped (``*name``: one short line may
-expand to gigabytes) and with a cap on nesting depth (the parser recurses); files are read through
-``read_text`` which stops at :data:`MAX_FILE_BYTES` (a device file or a log never ends).
+expand to gigabytes) and nesting capped, both checked on the parser's events before anything
+is built (with libyaml when installed: the pure-Python parser is slow near the limits); files
+are read through ``read_text``, which stops at :data:`MAX_FILE_BYTES` (a device file or a log
+never ends).
 """
 
 from __future__ import annotations
@@ -52,54 +54,63 @@ LIMITS: dict[str, Limit] = {
     "text_chars": Limit(10_000, "characters", "free text such as description"),
 }
 
-MAX_FILE_BYTES = 1 << 20  # a scenario with every limit reached is far smaller
+MAX_FILE_BYTES = 256 << 10  # a scenario with every limit reached is a fraction of this
 MAX_YAML_DEPTH = 32  # nesting of mappings and lists; the files use four or five levels
-MAX_YAML_NODES = 100_000  # values in a document, aliases expanded; at every limit far fewer
+MAX_YAML_NODES = 25_000  # values, aliases expanded; a scenario at every limit has some 16000
 
 
 def limit(name: str) -> Limit:
     return LIMITS[name]
 
 
-class _BoundedLoader(yaml.SafeLoader):
-    """SafeLoader that bounds what aliases can expand to, and the nesting, before anything is
-    constructed. An alias (``*name``) is allowed (``yaml.safe_dump`` writes them for shared
-    values) but counts as a copy of its anchor's whole tree: when the document, so expanded,
-    has more than MAX_YAML_NODES values, or an alias refers to its own enclosing node, it is
-    refused. Every later walk (the parser, a ``str()`` in an error) is then bounded too."""
+# libyaml when it is installed: the pure-Python parser takes seconds for a file near the limit
+_Loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
-    def compose_node(self, parent, index):  # noqa: D102 (PyYAML's hook)
-        sizes = self.__dict__.setdefault("_sizes", {})
-        if self.check_event(yaml.AliasEvent):
-            event = self.peek_event()
-            node = self.anchors.get(event.anchor)
-            if node is not None and id(node) not in sizes:
-                raise yaml.composer.ComposerError(
-                    None, None, f"alias *{event.anchor} refers to its own enclosing value",
-                    event.start_mark)
-            return super().compose_node(parent, index)
-        depth = getattr(self, "_depth", 0)
-        if depth >= MAX_YAML_DEPTH:
-            raise yaml.composer.ComposerError(
-                None, None, f"nested deeper than {MAX_YAML_DEPTH} levels", self.peek_event().start_mark)
-        self._depth = depth + 1
-        start = self.peek_event().start_mark
-        try:
-            node = super().compose_node(parent, index)
-        finally:
-            self._depth = depth
-        if isinstance(node, yaml.SequenceNode):
-            size = 1 + sum(sizes.get(id(c), 1) for c in node.value)
-        elif isinstance(node, yaml.MappingNode):
-            size = 1 + sum(sizes.get(id(k), 1) + sizes.get(id(v), 1) for k, v in node.value)
+
+def _refuse(problem: str, mark) -> yaml.YAMLError:
+    return yaml.composer.ComposerError(None, None, problem, mark)
+
+
+def _check_events(text: str) -> None:
+    """Walk the parser's events (nothing is built yet) and refuse, at the first event that
+    crosses a limit: nesting deeper than MAX_YAML_DEPTH, more than MAX_YAML_NODES values with
+    every alias (``*name``) counted as a copy of its anchor's whole tree, or an alias inside
+    the value it refers to. ``yaml.safe_dump`` writes aliases for shared values, so a small
+    one is fine; an "alias bomb" expands a few lines to gigabytes and is not."""
+    anchors: dict[str, int | None] = {}  # anchor -> expanded size (None while still open)
+    stack: list[list] = []  # [expanded size so far, anchor] of every open collection
+    total = 0
+    for ev in yaml.parse(text, Loader=_Loader):
+        if isinstance(ev, (yaml.SequenceStartEvent, yaml.MappingStartEvent)):
+            if len(stack) >= MAX_YAML_DEPTH:
+                raise _refuse(f"nested deeper than {MAX_YAML_DEPTH} levels", ev.start_mark)
+            stack.append([1, ev.anchor])
+            if ev.anchor:
+                anchors[ev.anchor] = None
+            add = 1
+        elif isinstance(ev, (yaml.SequenceEndEvent, yaml.MappingEndEvent)):
+            size, anchor = stack.pop()
+            if anchor:
+                anchors[anchor] = size
+            if stack:
+                stack[-1][0] += size
+            continue
+        elif isinstance(ev, yaml.ScalarEvent):
+            if ev.anchor:
+                anchors[ev.anchor] = 1
+            add = 1
+        elif isinstance(ev, yaml.AliasEvent):
+            if ev.anchor in anchors and anchors[ev.anchor] is None:
+                raise _refuse(f"alias *{ev.anchor} refers to its own enclosing value", ev.start_mark)
+            add = anchors.get(ev.anchor) or 1  # an undefined one: the loader names it
         else:
-            size = 1
-        if size > MAX_YAML_NODES:
-            raise yaml.composer.ComposerError(
-                None, None, f"expands to more than {MAX_YAML_NODES} values (aliases count as "
-                            "copies of what they refer to)", start)
-        sizes[id(node)] = size
-        return node
+            continue
+        total += add
+        if total > MAX_YAML_NODES:
+            raise _refuse(f"expands to more than {MAX_YAML_NODES} values (aliases count as "
+                          "copies of what they refer to)", ev.start_mark)
+        if stack and not isinstance(ev, (yaml.SequenceStartEvent, yaml.MappingStartEvent)):
+            stack[-1][0] += add
 
 
 class YamlTooBig(ValueError):
@@ -109,15 +120,13 @@ class YamlTooBig(ValueError):
 def load_yaml(text: str) -> Any:
     """``yaml.safe_load`` with aliases capped, with bounded nesting. Raises ``yaml.YAMLError``, or
     ``YamlTooBig`` for a literal Python refuses to convert (an integer of thousands of digits)."""
-    loader = _BoundedLoader(text)
+    _check_events(text)
     try:
-        return loader.get_single_data()
+        return yaml.load(text, Loader=_Loader)
     except (ValueError, OverflowError, RecursionError) as exc:
         if isinstance(exc, yaml.YAMLError):
             raise
         raise YamlTooBig(" ".join(str(exc).split())[:200]) from None
-    finally:
-        loader.dispose()
 
 
 def read_text(file: str | os.PathLike[str]) -> str:

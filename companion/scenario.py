@@ -27,7 +27,8 @@ import numpy as np
 import yaml
 
 from companion.errors import ConfigError
-from companion.limits import LIMITS, Limit, YamlTooBig, load_yaml, read_text, short
+from companion.limits import (LIMITS, MAX_FILE_BYTES, Limit, YamlTooBig, load_yaml, read_text,
+                              short)
 
 Point = tuple[float, float]
 Matrix2 = tuple[tuple[float, float], tuple[float, float]]
@@ -505,7 +506,7 @@ def steps_problem(duration: float, dt: float) -> str | None:
 
 def parse_scenario(text: str, file: str = "<string>") -> Scenario:
     """Validate scenario YAML text; ``file`` is only used in error messages and ``sc.path``."""
-    if len(text) > 4 * (1 << 20):  # the file limit, for text handed in directly
+    if len(text) > MAX_FILE_BYTES:  # the file limit, for text handed in directly
         raise ConfigError(file, "<root>", "text larger than a hand-written scenario can be")
     try:
         doc = load_yaml(text)

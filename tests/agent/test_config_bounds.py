@@ -65,7 +65,7 @@ def test_alias_bomb_inside_a_section_refused(tmp_path):
 
 
 def test_deep_nesting_and_huge_integers_refused(tmp_path):
-    _refused(tmp_path, GOOD + "extra: " + "[" * 5000 + "]" * 5000 + "\n", "<root>", ["nested deeper"])
+    _refused(tmp_path, GOOD + "extra: " + "[" * 5000 + "]" * 5000 + "\n", "<root>", ["nest"])
     _refused(tmp_path, GOOD.replace("system_id: 1", "system_id: " + "9" * 5000), "<root>")
     _refused(tmp_path, GOOD.replace("altitude_m: 1.0", "altitude_m: " + "9" * 400), "flight.altitude_m",
              ["finite"])

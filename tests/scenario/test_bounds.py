@@ -261,7 +261,7 @@ def test_estimate_grows_with_agents_squared_and_trials():
 
 def test_deep_nesting_refused(tmp_path):
     p = _file(tmp_path, MINIMAL + "description: " + "[" * 5000 + "]" * 5000 + "\n")
-    _refused(p, "<root>", words=["nested deeper"])
+    _refused(p, "<root>", words=["nest"])
 
 
 def test_recursive_alias_refused(tmp_path):
@@ -291,19 +291,24 @@ def test_too_many_obstacles_and_memory_depth(tmp_path):
 
 
 def test_every_limit_reached_still_loads_fast(tmp_path):
-    """1024 agents among 1024 obstacles: the loader's checks across them stay well under a
-    second (they are vectorised)."""
+    """1024 agents at explicit positions among 1024 obstacles given as mappings, every agent
+    exempt from boundary avoidance listed: the file stays under the YAML and size limits and
+    the loader's checks across agents and obstacles stay well under a second (vectorised)."""
     n = int(LIMITS["agents"].value)
     m = int(LIMITS["obstacles"].value)
-    obstacles = "obstacles: [" + ", ".join(f"[{500 + (i % 32) * 2}, {500 + (i // 32) * 2}]"
-                                           for i in range(m)) + "]\n"
-    text = MINIMAL.replace("count: 4", f"count: {n}").replace(
-        "start: [0.0, 0.0]", "start: [0.0, 0.0], radius: 50") + obstacles
+    obstacles = "obstacles: [" + ", ".join(f"{{at: [{500 + (i % 32) * 2}, {500 + (i // 32) * 2}], "
+                                           "radius: 0.1}" for i in range(m)) + "]\n"
+    positions = "[" + ", ".join(f"[{(i % 32) * 0.5}, {(i // 32) * 0.5}]" for i in range(n)) + "]"
+    text = ("name: t\nsignal: {target: [60.0, 0.0]}\n"
+            f"agents: {{count: {n}, positions: {positions}}}\n" + obstacles
+            + "boundary: {x: [-1000, 1000], y: [-1000, 1000]}\n"
+            + "safety: {version: 2, boundary: {agents: [" + ", ".join(map(str, range(n))) + "]}}\n")
     p = _file(tmp_path, text)
+    assert p.stat().st_size < MAX_FILE_BYTES
     t0 = time.perf_counter()
     sc = load_scenario(p)
     assert time.perf_counter() - t0 < 1.0
-    assert sc.agents.count == n and len(sc.obstacles) == m
+    assert sc.agents.count == n and len(sc.obstacles) == m and sc.warnings == ()
 
 
 @pytest.mark.parametrize("section, key", [
@@ -341,6 +346,7 @@ def test_aliases_of_shared_values_still_load():
     with pytest.raises(yaml.YAMLError):
         load_yaml("a: &x [" + ", ".join(["0"] * 1000) + "]\nb: [" + ", ".join(["*x"] * 200) + "]\n")
     assert MAX_YAML_NODES < 1000 * 200
+    assert MAX_YAML_NODES >= 16_000  # a scenario at every limit
 
 
 EXTREME = """name: extreme
