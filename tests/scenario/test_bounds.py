@@ -393,3 +393,21 @@ def test_long_delay_rings_at_a_fine_dt_are_in_the_estimate(tmp_path):
     p = _file(tmp_path, MINIMAL + "dynamics: {delay_s: 10, jitter_s: 10}\n"
                                   "sim: {dt: 0.0001, duration: 1, trials: 100}\n")
     _refused(p, "<root>", "--max-memory", "512M", words=["over --max-memory"])
+
+
+def test_the_pure_python_parser_has_the_same_limits(monkeypatch):
+    """Without libyaml the same event walk refuses the same documents."""
+    import companion.limits as limits
+
+    monkeypatch.setattr(limits, "_Loader", yaml.SafeLoader)
+    lines = ["a0: &a0 [l, l, l, l, l, l, l, l, l]"]
+    lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]" for i in range(1, 6)]
+    for text, words in [("\n".join(lines), "expands to more than"),
+                        ("a: &x [*x]", "own enclosing"),
+                        ("a: " + "[" * 100 + "]" * 100, "nested deeper")]:
+        with pytest.raises(yaml.YAMLError, match=words):
+            limits.load_yaml(text)
+    assert limits.load_yaml("a: &x [1, 2]\nb: *x\n") == {"a": [1, 2], "b": [1, 2]}
+    with pytest.raises(ConfigError) as e:
+        parse_scenario(MINIMAL + "description: &d [*d]\n", "f.yaml")
+    assert str(e.value).startswith("f.yaml: <root>: not valid YAML: line 4")
