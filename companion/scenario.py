@@ -575,7 +575,7 @@ class _Parser:
         if not math.isfinite(x):
             raise self.fail(key, f"must be finite, got {v!r}")
         if limit is not None and abs(x) > LIMITS[limit].value:
-            raise self.fail(key, f"must be <= {LIMITS[limit].text()} in size, got {v!r}")
+            raise self.fail(key, f"magnitude must be <= {LIMITS[limit].text()}, got {v!r}")
         if min is not None and x < min:
             raise self.fail(key, f"must be >= {min:g}, got {v!r}" + (
                 " (negative)" if min == 0 else ""))
