@@ -117,13 +117,6 @@ class CommandHistory:
         self._cached = None  # (t, state_at(t)) of the last scalar lookup until the next push
         self._batch_index = np.arange(math.prod(batch))
 
-    @property
-    def first_time(self) -> float:
-        """Time of the oldest entry kept (inf when empty)."""
-        if self.count == 0:
-            return math.inf
-        return float(self.times[(self.head - self.count) % self.size])
-
     def _ordered_times(self) -> tuple[np.ndarray, np.ndarray]:
         """Ring indices from the oldest entry to the newest, and their times (kept until the
         next push: every lookup of a tick reads the same ring)."""
@@ -235,7 +228,6 @@ class DelayEstimator:
         self._t_last: float | None = None
         self.delay = np.full(batch, float(params.prior_delay_s))
         self.lag = np.full(batch, float(params.prior_lag_s))
-        self.learned = False
 
     def update(self, now: float, v_meas: np.ndarray, history: CommandHistory) -> None:
         """Add the velocity v_meas (2, *b) [m/s] measured with the pose used at ``now``."""
@@ -248,7 +240,6 @@ class DelayEstimator:
         self._t_last = now
         e = history.lagged_at(now - self.grid) - v_meas[None, :, None]  # (L, 2, G, *b)
         self.cost += e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]
-        self.learned = True
         self._argmin()
 
     def _argmin(self) -> None:

@@ -13,7 +13,6 @@ batch = (1,). Same function, same numbers. Layout: ``companion.control.layout``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -170,9 +169,8 @@ class Law:
         """Delay compensation's margins, as a factor (*b) on the velocity: the closing speed
         toward every neighbour and every wall may not exceed what the agent can stop from
         within the dead time plus braking (``braking_factor``), measured from the predicted
-        position. A neighbour's keep-out is
-        half the gap down to the non-collision safety radius (both may close in); a wall's is
-        the bound itself. Obstacles need no such limit: their barrier already acts at the
+        position. A neighbour's keep-out is half the gap down to the non-collision safety
+        radius (both may close in); a wall's is the bound itself. Obstacles need no such limit: their barrier already acts at the
         predicted position, sqrt(rho) before the box, and sliding along a face must stay free."""
         p = self.params
         decel = p.compensation.braking_decel
