@@ -21,7 +21,7 @@ from typing import Any
 
 from companion.errors import ConfigError
 from companion.swarm.launcher import (
-    DEFAULT_RATE_HZ, DEFAULT_SCENARIO, LaunchError, Launcher, SwarmOptions, SwarmResult,
+    COMPENSATED_RATE_HZ, DEFAULT_SCENARIO, PRINTED_LAW_RATE_HZ, LaunchError, Launcher, SwarmOptions, SwarmResult,
 )
 from companion.swarm.procs import ProcessSupervisor
 from companion.swarm.summary import summary_dict, write_plots
@@ -49,9 +49,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run-dir", type=Path, default=None, metavar="DIR",
                         help="where generated configs, logs and flight records go "
                              "(default: a new temporary directory)")
-    parser.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
-                        help=f"agents' control rate [Hz] (default {DEFAULT_RATE_HZ:.0f}: see "
-                             "companion/swarm/launcher.py for why not 20)")
+    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
+                        help=f"agents' control rate [Hz] (default {COMPENSATED_RATE_HZ:.0f} for "
+                             f"the compensated law, {PRINTED_LAW_RATE_HZ:.0f} for the law as "
+                             "printed: see companion/swarm/launcher.py)")
 
 
 def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:

@@ -62,12 +62,20 @@ WAITING_PHASES = frozenset({"ready", "waiting_start", "waiting"})
 FLYING_PHASE = "offboard"
 DOWN_PHASES = frozenset({"landed", "released", "done", "disarmed"})
 
-# The agents' control rate for a virtual swarm. Not the agent's 20 Hz default: Table 2's
-# formation gain beta = 5 with six agents all-to-all is a loop gain of beta * N = 30 1/s, i.e.
-# 1.5 per tick at 20 Hz; with the one-tick age of telemetry and neighbours' states the loop
-# rings (measured on thesis test 1: formation term +-5..10 m/s, saturating max_speed, never at
-# rest in 60 s). At 50 Hz it is 0.6 per tick (the simulator's dt 0.02 s) and the swarm settles.
-DEFAULT_RATE_HZ = 50.0
+# The agents' control rate for a virtual swarm, by the law the scenario flies. The law as
+# printed needs 50 Hz: Table 2's formation gain beta = 5 with six agents all-to-all is a loop
+# gain of beta * N = 30 1/s, i.e. 1.5 per tick at 20 Hz, and with the one-tick age of telemetry
+# and neighbours' states the loop rings (thesis test 1: formation term +-5..10 m/s, never at
+# rest in 60 s); at 50 Hz it is 0.6 per tick. The compensated law caps that gain per tick
+# itself (companion.control.delay: beta (deg + 1) dt <= 1) and predicts across the tick, so it
+# flies at half the rate: six agents and the stub then leave room on two cores.
+PRINTED_LAW_RATE_HZ = 50.0
+COMPENSATED_RATE_HZ = 25.0
+
+
+def default_rate_hz(scenario: Scenario) -> float:
+    """The virtual swarm's control rate for the law this scenario flies [Hz]."""
+    return COMPENSATED_RATE_HZ if scenario.compensation.enabled else PRINTED_LAW_RATE_HZ
 
 SAMPLE_PERIOD_S = 0.1   # trajectory sampling [s] (agents publish at 20 Hz)
 VIEW_PERIOD_S = 0.5     # live table refresh [s]
@@ -107,7 +115,7 @@ class SwarmOptions:
     timeout_s: float = 120.0            # mission time limit after start [s]
     run_dir: Path | None = None         # default: a new temporary directory
     swarm_name: str | None = None       # default: unique per run (Zenoh key prefix)
-    rate_hz: float = DEFAULT_RATE_HZ
+    rate_hz: float | None = None  # None: default_rate_hz(scenario)
     startup_timeout_s: float = 90.0     # SITL ready + agents airborne and waiting
     land_timeout_s: float = 60.0        # from the land command until every agent exited (each lands, then disarms)
     stop_when_located: bool = True
@@ -284,7 +292,8 @@ class Launcher:
             plans = write_drone_configs(
                 scenario=scenario, scenario_path=scenario_path, ports=ports, run_dir=run_dir,
                 swarm_name=swarm_name, mocap_agents=opts.mocap_agents, natnet=natnet,
-                mission_timeout_s=opts.timeout_s + 30.0, rate_hz=opts.rate_hz,
+                mission_timeout_s=opts.timeout_s + 30.0,
+                rate_hz=opts.rate_hz if opts.rate_hz is not None else default_rate_hz(scenario),
                 barrier_timeout_s=opts.startup_timeout_s, failsafe=opts.failsafe,
                 overrides=opts.config_overrides)
             if opts.validate_configs:

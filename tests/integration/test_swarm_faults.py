@@ -31,10 +31,11 @@ from .conftest import failure_context, report, require_stack, thesis_test1
 pytestmark = pytest.mark.slow  # whole swarms in flight
 
 FREEZE_S = 4.0             # how long agent 5's event loop is blocked
-FROZEN_STOP_WITHIN_S = 0.6  # at rest within this [s]: watchdog 0.25 s + detection + MAVLink
+FROZEN_STOP_WITHIN_S = 0.9  # at rest within this [s]: the watchdog's timeout, then braking from cruise
 REST_MPS = 0.05             # "at rest": horizontal speed below this [m/s]
 MOVING_MPS = 0.3            # the frozen vehicle must have been moving before (else vacuous)
-HOLD_WITHIN_S = 1.2         # a vehicle whose pose went stale is held within this [s]
+HOLD_WITHIN_S = 1.6         # a vehicle whose pose went stale is held within this [s]: the stale
+                            # limit on the agent's awake clock, a tick, then braking from cruise
 # ...and starts landing this long after its pose stopped [s]: 2 s of the agent's own awake time
 # (failsafe.AwakeAge), which on a machine at load 8 runs slower than the wall clock
 LAND_AFTER_S = (2.0, 9.0)
@@ -96,10 +97,12 @@ def fault_flight(tmp_path_factory):
         run_dir=work / "run", stop_when_located=True,
         agent_env={3: {"COMPANION_FAULT_INJECTION": "1", "COMPANION_FREEZE_S": str(FREEZE_S)}},
         actions=[
+            TimedAction(1.0, kill_agent6, "SIGKILL agent 6", after="offboard"),
+            # early: the pose-stale hold, the landing and the touchdown must all happen before
+            # the others locate and the flight ends
+            TimedAction(1.2, stop_mocap_agent2, "stop agent 2's mocap body", after="offboard"),
             # once the swarm cruises (the freeze must catch a moving vehicle to prove anything)
             TimedAction(2.0, freeze_agent4, "freeze agent 4's control loop", after="offboard"),
-            TimedAction(2.2, kill_agent6, "SIGKILL agent 6", after="offboard"),
-            TimedAction(2.4, stop_mocap_agent2, "stop agent 2's mocap body", after="offboard"),
         ],
     ))
     return result, marks, frozen, mocap_stopped
