@@ -321,8 +321,8 @@ def run(setup: SimSetup, *, scenario=None, progress=None, engine: str = "batched
                 msg[3:5] = out.predicted if engine == "batched" else predicted
                 msg[5:7] = v
             sent.append(msg)
-        if p.algorithm == 1 and engine == "batched":
-            last_barrier = out.J_q - out.J
+        if p.algorithm == 1:
+            last_barrier = shared - J  # J_q - J: this step's barrier part
         pos = dyn.step(pos, v)
         if progress is not None and (k % report_every == 0):
             progress(k, steps)
