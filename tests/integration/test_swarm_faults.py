@@ -97,12 +97,13 @@ def fault_flight(tmp_path_factory):
         run_dir=work / "run", stop_when_located=True,
         agent_env={3: {"COMPANION_FAULT_INJECTION": "1", "COMPANION_FREEZE_S": str(FREEZE_S)}},
         actions=[
+            # early: each fault's reaction (for the freeze: the watchdog's landing; for the lost
+            # pose: the hold, the landing, the touchdown) must be over before the others locate
+            # and the flight ends; by 0.8 s the swarm cruises, so the freeze catches a moving
+            # vehicle
+            TimedAction(0.8, freeze_agent4, "freeze agent 4's control loop", after="offboard"),
             TimedAction(1.0, kill_agent6, "SIGKILL agent 6", after="offboard"),
-            # early: the pose-stale hold, the landing and the touchdown must all happen before
-            # the others locate and the flight ends
             TimedAction(1.2, stop_mocap_agent2, "stop agent 2's mocap body", after="offboard"),
-            # once the swarm cruises (the freeze must catch a moving vehicle to prove anything)
-            TimedAction(2.0, freeze_agent4, "freeze agent 4's control loop", after="offboard"),
         ],
     ))
     return result, marks, frozen, mocap_stopped
