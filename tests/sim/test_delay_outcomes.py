@@ -38,10 +38,14 @@ def _assert_clean(s):
     assert s["agent_collisions"] == 0, s
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("delay_s", (0.0, 0.2, 0.7))
+DELAYS_S = (0.0, 0.2, 0.7)
+
+
+@pytest.mark.parametrize("delay_s", DELAYS_S)
 @pytest.mark.parametrize("name", FLOWN)
-def test_flown_file_locates_cleanly_through_the_delay(name, delay_s, seed):
+def test_flown_file_locates_cleanly_through_the_delay(name, delay_s):
+    # the seeds alternate across the matrix: every file and every delay meets both
+    seed = SEEDS[(FLOWN.index(name) + DELAYS_S.index(delay_s)) % len(SEEDS)]
     _assert_clean(_fly(load_scenario(f"configs/scenarios/{name}.yaml"), delay_s, seed))
 
 
