@@ -25,6 +25,7 @@ body is occluded.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import socket
 import struct
@@ -252,7 +253,11 @@ class NatNetClient:
         rid = self.body_id(body)
         if rid is None:
             return None
-        return (self._valid if tracked_only else self._raw).get(rid)
+        pose = (self._valid if tracked_only else self._raw).get(rid)
+        if pose is not None and pose.name is None and rid in self._ids_to_names:
+            # a frame that came before the model definitions: it is named now
+            pose = dataclasses.replace(pose, name=self._ids_to_names[rid])
+        return pose
 
     def bodies(self, *, tracked_only: bool = True) -> dict[int, RigidBodyPose]:
         return dict(self._valid if tracked_only else self._raw)

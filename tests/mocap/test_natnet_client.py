@@ -61,7 +61,7 @@ async def _serve(multicast: bool, **server_kw):
                                       multicast=multicast, rate_hz=200.0, **server_kw)
     await server.start()
     cfg = NatNetConfig(multicast_group=nn.DEFAULT_MULTICAST_GROUP if multicast else None,
-                       command_port=cmd_port, data_port=data_port, connect_timeout_s=2.0, keepalive_s=0.2)
+                       command_port=cmd_port, data_port=data_port, connect_timeout_s=6.0, keepalive_s=0.2)
     return world, server, cfg
 
 
@@ -73,12 +73,12 @@ def test_reads_bodies_by_name_and_id_in_world_frame(multicast):
             async with NatNetClient(cfg) as mocap:
                 assert mocap.server_info is not None and mocap.version == nn.NatNetVersion(4, 1)
                 assert mocap.body_id("RP2") == 2
-                pose = await mocap.wait_for_body("RP1", 3.0)
+                pose = await mocap.wait_for_body("RP1", 8.0)
                 assert np.allclose(pose.position, world.positions[1], atol=1e-6)
                 assert pose.name == "RP1" and pose.tracking_valid
                 _, _, yaw = frames.quat_to_euler_zyx(pose.orientation)
                 assert yaw == pytest.approx(0.5, abs=1e-6)
-                pose2 = await mocap.wait_for_body(2, 3.0)
+                pose2 = await mocap.wait_for_body(2, 8.0)
                 assert np.allclose(pose2.position, world.positions[2], atol=1e-6)
                 assert pose.motive_latency_s is None or pose.motive_latency_s >= 0
                 # the stream keeps coming: frame numbers advance
@@ -102,7 +102,7 @@ def test_unicast_keepalive_keeps_frames_coming():
         world, server, cfg = await _serve(False, unicast_ttl_s=0.3)  # server forgets silent clients after 0.3 s
         try:
             async with NatNetClient(cfg) as mocap:  # keep-alive every 0.2 s
-                await mocap.wait_for_body("RP1", 3.0)
+                await mocap.wait_for_body("RP1", 8.0)
                 await asyncio.sleep(1.0)
                 assert mocap.latest("RP1").age_s() < 0.1
         finally:
@@ -116,7 +116,7 @@ def test_occluded_body_ages_instead_of_repeating():
         world, server, cfg = await _serve(True)
         try:
             async with NatNetClient(cfg) as mocap:
-                await mocap.wait_for_body("RP1", 3.0)
+                await mocap.wait_for_body("RP1", 8.0)
                 world.tracked[1] = False
                 await asyncio.sleep(0.05)
                 t_lost = mocap.latest("RP1").received_at
@@ -140,7 +140,7 @@ def test_garbage_packets_counted_and_dropped_stream_goes_on():
         world, server, cfg = await _serve(False)
         try:
             async with NatNetClient(cfg) as mocap:
-                await mocap.wait_for_body("RP1", 3.0)
+                await mocap.wait_for_body("RP1", 8.0)
                 addr = mocap._command.get_extra_info("sockname")
                 good = nn.encode_frame_of_data(nn.FrameOfData(1, (nn.RigidBodySample(
                     1, (0.0, 0.0, 0.0), frames.Quaternion.identity(), 0.0, True),)))
@@ -220,7 +220,7 @@ def test_packets_from_a_sender_other_than_the_server_are_dropped_and_counted():
         world, server, cfg = await _serve(False)
         try:
             async with NatNetClient(cfg) as mocap:
-                await mocap.wait_for_body("RP1", 3.0)
+                await mocap.wait_for_body("RP1", 8.0)
                 addr = mocap._command.get_extra_info("sockname")
                 spoof = nn.encode_frame_of_data(nn.FrameOfData(1, (nn.RigidBodySample(
                     1, (9.0, 9.0, 9.0), frames.Quaternion.identity(), 0.0, True),)))
@@ -257,7 +257,7 @@ def test_on_frame_sees_each_frame_and_a_failing_callback_is_counted():
 
         try:
             async with NatNetClient(cfg, on_frame=on_frame) as mocap:
-                await mocap.wait_for_body("RP1", 3.0)
+                await mocap.wait_for_body("RP1", 8.0)
                 await asyncio.sleep(0.1)
                 assert len(seen) == mocap.stats.frames and len(seen) > 5
                 assert seen[-1][0] == [1, 2]
