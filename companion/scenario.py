@@ -155,6 +155,7 @@ DEFAULTS: dict[str, Any] = {
         "estimate": True,  # measure the dead time online from commanded vs measured velocity
         "neighbour_horizon_s": 0.5,  # longest extrapolation of a neighbour's position [s]
         "braking_decel": 2.0,  # deceleration the airframe brakes with [m/s^2]
+        "model_error_s": 0.05,  # how far off the predicted horizon is assumed until measured [s]
     },
     "reference": None,  # {kind: ellipse, ...}: follow a path instead of the gradient (3.2.1.3)
     "sim": {
@@ -312,6 +313,7 @@ class CompensationSpec:
     estimate: bool
     neighbour_horizon_s: float
     braking_decel: float
+    model_error_s: float
 
 
 @dataclass(frozen=True)
@@ -956,7 +958,9 @@ class _Parser:
             neighbour_horizon_s=self.number(d["neighbour_horizon_s"],
                                             "compensation.neighbour_horizon_s", min=0.0, max=10.0),
             braking_decel=self.number(d["braking_decel"], "compensation.braking_decel", gt=0.0,
-                                      limit="accel_mps2"))
+                                      limit="accel_mps2"),
+            model_error_s=self.number(d["model_error_s"], "compensation.model_error_s", min=0.0,
+                                        max=10.0))
         if out.prior_delay_s > out.max_delay_s:
             raise self.fail("compensation.prior_delay_s",
                             f"must be <= max_delay_s ({out.max_delay_s:g} s), got {out.prior_delay_s:g}")
@@ -1138,7 +1142,8 @@ def _build_control_params(sc: Scenario, algorithm: int, agent: int | None = None
                 prior_lag_s=sc.compensation.prior_lag_s,
                 max_delay_s=sc.compensation.max_delay_s, estimate=sc.compensation.estimate,
                 neighbour_horizon_s=sc.compensation.neighbour_horizon_s,
-                braking_decel=sc.compensation.braking_decel),
+                braking_decel=sc.compensation.braking_decel,
+                model_error_s=sc.compensation.model_error_s),
         )
     except ValueError as exc:  # the core's own checks: name the scenario key
         msg = str(exc)

@@ -30,6 +30,7 @@ __all__ = ["World", "WorldOptions", "NatNetOptions"]
 PEER_TTL_S = 10.0
 MAX_CATCH_UP_S = 1.0       # physics backlog replayed after a late wake-up [s]; longer: skipped
 MAX_STEP_S = 0.05          # longest physics step when catching up [s]
+AIRBORNE_Z_M = 0.3         # truth height above which a vehicle counts as flying (separation) [m]
 BUSY_BUDGET = 0.5          # share of the wall clock the world may use before streams thin out
 MAX_RATE_SCALE = 4.0       # unrequested streams slow down at most this much
 RATE_ADAPT_S = 2.0         # time constant of that adaptation [s]
@@ -172,6 +173,10 @@ class World:
         self.busy_s = 0.0      # time spent stepping and sending telemetry [s]
         self.busy_fraction = 0.0   # smoothed share of the wall clock spent so
         self.rate_scale = 1.0      # interval multiplier of unrequested streams (see run)
+        # The closest two airborne vehicles came, in truth (not as any agent reported it): the
+        # judge of agent collisions that no telemetry delay or stalled reporter can fool.
+        self.min_separation_m: float | None = None
+        self.min_separation_pair: tuple[int, int] | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -246,6 +251,7 @@ class World:
             if steps:
                 self.ticks += steps
                 self.late_steps += steps - 1
+                self._track_separation()
                 for v, f in zip(self.vehicles, self.faults):
                     if not (f.killed or f.frozen):
                         v.telemetry.rate_scale = self.rate_scale
@@ -255,6 +261,21 @@ class World:
             self._adapt_rates(busy, now - prev_wake)
             prev_wake = now
             await asyncio.sleep(max(0.0, sim_t + dt - time.monotonic()))
+
+    def _track_separation(self) -> None:
+        """Update the closest horizontal approach of two airborne vehicles (truth)."""
+        airborne = [i for i, (v, f) in enumerate(zip(self.vehicles, self.faults))
+                    if not f.killed and v.dyn.position[2] > AIRBORNE_Z_M]
+        if len(airborne) < 2:
+            return
+        p = np.array([self.vehicles[i].dyn.position[:2] for i in airborne])
+        d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+        d[np.diag_indices(len(p))] = np.inf
+        k = int(np.argmin(d))
+        a, b = divmod(k, len(p))
+        if self.min_separation_m is None or d[a, b] < self.min_separation_m:
+            self.min_separation_m = float(d[a, b])
+            self.min_separation_pair = (airborne[a], airborne[b])
 
     def _adapt_rates(self, busy_s: float, period_s: float) -> None:
         """Slowly scale the unrequested streams' intervals so that the world's busy fraction
@@ -353,7 +374,10 @@ class World:
                                              for v, f in zip(self.vehicles, self.faults)],
                     "world": {"ticks": self.ticks, "late_steps": self.late_steps, "overruns": self.overruns,
                               "wakeups": self.wakeups, "busy_s": round(self.busy_s, 3),
-                              "rate_scale": round(self.rate_scale, 2)}}
+                              "rate_scale": round(self.rate_scale, 2),
+                              "min_separation_m": (None if self.min_separation_m is None
+                                                   else round(self.min_separation_m, 4)),
+                              "min_separation_vehicles": self.min_separation_pair}}
         target = req["vehicle"]
         indices = range(len(self.vehicles)) if target == "all" else [target]
         for i in indices:

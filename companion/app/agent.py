@@ -584,7 +584,8 @@ class Agent:
         text += f"; pose age {_p50_max_ms(w.pose_age.summary())}"
         delay = self.controller.delay_estimate()
         if delay is not None:
-            text += f", dead time {delay[0] * 1e3:.0f} ms, lag {delay[1] * 1e3:.0f} ms (measured)"
+            text += (f", dead time {delay[0] * 1e3:.0f} ms, lag {delay[1] * 1e3:.0f} ms, "
+                     f"model error {delay[2] * 1e3:.0f} ms (measured)")
         if w.neighbour_age.summary() is not None:
             text += f", neighbour age {_p50_max_ms(w.neighbour_age.summary())}"
         if w.dropped:
@@ -825,6 +826,7 @@ class Agent:
             "pose_age_s": view.pose_age_s,
             "delay_estimate_s": cmd.delay_s if cmd is not None else None,
             "lag_estimate_s": cmd.lag_s if cmd is not None else None,
+            "model_error_s": cmd.model_error_s if cmd is not None else None,
             "predicted": list(cmd.predicted) if cmd is not None and cmd.predicted is not None else None,
             "pose_to_setpoint_s": (result.setpoint_t - pose.t_rx
                                    if result.setpoint_t is not None and pose is not None else None),

@@ -66,6 +66,7 @@ class AgentCommand:
     predicted: np.ndarray | None = None  # (2,) where the command acts [m, world] (compensation)
     delay_s: float | None = None  # dead time in use, pose to effect [s] (compensation)
     lag_s: float | None = None  # velocity lag in use [s] (compensation)
+    model_error_s: float | None = None  # how far off the prediction is measured to be [s] (P5)
 
 
 _NO_OBSTACLES = np.zeros((0, 2))
@@ -144,12 +145,13 @@ class AgentController:
         last = float(h.times[(h.head - 1) % h.size]) if h.count else -math.inf
         pred.history.push(max(float(t), last), v)
 
-    def delay_estimate(self) -> tuple[float, float] | None:
-        """(dead time, velocity lag) [s] the delay compensation uses now; None when it is off."""
+    def delay_estimate(self) -> tuple[float, float, float] | None:
+        """(dead time, velocity lag, model error) [s] the delay compensation uses now; None
+        when it is off."""
         pred = self._state.predictor
         if pred is None:
             return None
-        return float(pred.delay_s[0]), float(pred.lag_s[0])
+        return float(pred.delay_s[0]), float(pred.lag_s[0]), float(pred.model_error_s[0])
 
     @property
     def mode_table(self) -> dict[int, tuple[int, float, float]]:
@@ -280,6 +282,8 @@ class AgentController:
             predicted=None if r.predicted is None else r.predicted[:, 0],
             delay_s=None if r.delay_s is None else float(r.delay_s[0]),
             lag_s=None if self._state.predictor is None else float(self._state.predictor.lag_s[0]),
+            model_error_s=(None if self._state.predictor is None
+                           else float(self._state.predictor.model_error_s[0])),
         )
 
     def _predicted_neighbours(self, neighbours: NeighbourObs, nb: np.ndarray):

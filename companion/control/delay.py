@@ -25,6 +25,15 @@ constant every candidate fits equally well and the argmin does not move: the est
 learns from manoeuvres. A neighbour's predicted position is moved on with its commanded
 velocity over the age of its message, with a bounded horizon (P3).
 
+No airframe is exactly a dead time and a lag, and the grid only holds candidates. What the best
+one leaves unexplained is measured as a timing error: a horizon off by delta leaves
+v - y_tau(t - H) = delta dy_tau/dt, so
+
+    delta^2 = E(H, tau) / sum_k w^(t_now - t_k) |dy_tau/dt (t_k - H)|^2                      (P5)
+
+and the formation gain is capped so that its loop stays stable through that much dead time
+(P4, ``Predictor.formation_scale``).
+
 Layout: ``companion.control.layout``; times are seconds on one monotonic clock.
 """
 
@@ -37,6 +46,9 @@ from dataclasses import dataclass
 import numpy as np
 
 LAG_CANDIDATES_S = (0.0, 0.1, 0.2, 0.3, 0.45)  # the lags (P2) chooses among [s]
+# how much motion (P5) counts the prior model error as, in (m/s^2)^2 summed over measurements:
+# about one manoeuvre of 1 m/s^2 for half a second at the default measurement period
+PRIOR_MOTION = 5.0
 
 
 @dataclass(frozen=True)
@@ -53,6 +65,9 @@ class CompensationParams:
     neighbour_horizon_s: the longest a neighbour's position is extrapolated (P3) [s].
     braking_decel: deceleration the airframe can brake with [m/s^2]; with the dead time it
         bounds the speed toward a hazard so that the agent can stop inside the margin.
+    model_error_s: how far off the predicted horizon is assumed to be until (P5) measures it
+        [s] (all along with ``estimate`` off): what the predictor gets wrong stays in the
+        loop as dead time, so the formation gain is capped to keep its loop stable through it.
     """
 
     enabled: bool = True
@@ -65,9 +80,10 @@ class CompensationParams:
     update_period_s: float = 0.1
     neighbour_horizon_s: float = 0.5
     braking_decel: float = 2.0
+    model_error_s: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("prior_delay_s", "prior_lag_s", "neighbour_horizon_s"):
+        for name in ("prior_delay_s", "prior_lag_s", "neighbour_horizon_s", "model_error_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
@@ -225,9 +241,13 @@ class DelayEstimator:
                 + ((lags[:, None] - params.prior_lag_s) / 0.5) ** 2) * 1e-4
         self.cost = np.broadcast_to(bowl.reshape(bowl.shape + (1,) * nb),
                                     bowl.shape + tuple(batch)).copy()  # (L, G, *b)
+        # (P5): the forgotten sum of |d/dt y_tau(t - h)|^2 per candidate, the motion that the
+        # residual of (P2) is measured against
+        self.motion = np.zeros_like(self.cost)
         self._t_last: float | None = None
         self.delay = np.full(batch, float(params.prior_delay_s))
         self.lag = np.full(batch, float(params.prior_lag_s))
+        self.model_error = np.full(batch, float(params.model_error_s))
 
     def update(self, now: float, v_meas: np.ndarray, history: CommandHistory) -> None:
         """Add the velocity v_meas (2, *b) [m/s] measured with the pose used at ``now``."""
@@ -236,10 +256,18 @@ class DelayEstimator:
         if self._t_last is not None and now - self._t_last < self.params.update_period_s:
             return  # a manoeuvre spans many ticks: learning from some of them is enough
         if self._t_last is not None:
-            self.cost *= math.exp(-max(now - self._t_last, 0.0) / self.params.memory_s)
+            forget = math.exp(-max(now - self._t_last, 0.0) / self.params.memory_s)
+            self.cost *= forget
+            self.motion *= forget
         self._t_last = now
         e = history.lagged_at(now - self.grid) - v_meas[None, :, None]  # (L, 2, G, *b)
         self.cost += e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]
+        # y_tau(t - g) - y_tau(t - g - resolution) = e[g] - e[g + 1]: the measurement cancels,
+        # so the motion is the commands' own (noise-free); the last dead time repeats its neighbour
+        d = np.empty_like(e)
+        d[:, :, :-1] = (e[:, :, :-1] - e[:, :, 1:]) / self.params.resolution_s
+        d[:, :, -1] = d[:, :, -2]
+        self.motion += d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
         self._argmin()
 
     def _argmin(self) -> None:
@@ -259,6 +287,14 @@ class DelayEstimator:
         shift = np.where(k == km, np.clip(shift, -0.5, 0.5), 0.0)
         self.delay = np.clip(self.grid[km] + (k - km + shift) * self.params.resolution_s, 0.0,
                              self.params.max_delay_s)
+        # (P5): what the best candidate leaves unexplained, as a timing error: a horizon off by
+        # delta leaves v - y_tau(t - h) = delta dy_tau/dt, so delta^2 = E / motion; the prior
+        # model_error_s weighs as PRIOR_MOTION of motion until manoeuvres outweigh it
+        e_best = np.take_along_axis(row, k[None], axis=0)[0]
+        m_best = np.take_along_axis(np.take_along_axis(self.motion, li[None, None], axis=0)[0],
+                                    k[None], axis=0)[0]
+        prior = self.params.model_error_s
+        self.model_error = np.sqrt((e_best + prior * prior * PRIOR_MOTION) / (m_best + PRIOR_MOTION))
 
 
 class CurvatureEstimate:
@@ -331,6 +367,13 @@ class Predictor:
             return np.full(self.history.batch, float(self.params.prior_lag_s))
         return self.estimator.lag
 
+    @property
+    def model_error_s(self) -> np.ndarray:
+        """How far off the predicted horizon is taken to be [s] (*b): (P5) when measuring."""
+        if self.estimator is None:
+            return np.full(self.history.batch, float(self.params.model_error_s))
+        return self.estimator.model_error
+
     def tick_period(self, now: float) -> float:
         """Time since the previous command [s] (0 before the first)."""
         h = self.history
@@ -339,15 +382,20 @@ class Predictor:
         return max(now - float(h.times[(h.head - 1) % h.size]), 0.0)
 
     def formation_scale(self, now: float, beta: float, nb_mask: np.ndarray, nbatch: int):
-        """Factor (*b) in (0, 1] on the formation gain so that its loop keeps
-        beta (deg + 1) dt <= 1 at the tick period dt: on a complete graph of N agents
-        lambda_max(L) = N = deg + 1, and a sampled integrator loop of gain k with period dt
-        rings once k dt passes 1 (and diverges at 2), so a large swarm must not simply sum
-        more neighbours into the same step."""
+        """Factor (*b) in (0, 1] on the formation gain k = beta (deg + 1) (on a complete graph
+        of N agents lambda_max(L) = N = deg + 1) so that
+
+            k <= 1 / max(dt, 2 e)                                                         (P4)
+
+        with dt the tick period and e the model error (P5, or ``model_error_s`` while not
+        measuring). A sampled integrator loop of gain k
+        rings once k dt passes 1 (and diverges at 2), so a large swarm must not simply sum more
+        neighbours into the same step. And the dead time the predictor misjudges acts on the
+        loop as a plain delay: k e <= 1/2 keeps it well inside (M1)'s pi/2."""
         dt = self.tick_period(now)
         deg = nb_mask.sum(axis=nb_mask.ndim - nbatch - 1)  # 0/1 counts: exact in any order
-        k_dt = beta * (deg + 1.0) * dt
-        return 1.0 / np.maximum(k_dt, 1.0)
+        k_span = beta * (deg + 1.0) * np.maximum(dt, 2.0 * self.model_error_s)
+        return 1.0 / np.maximum(k_span, 1.0)
 
     def observe(self, now: float, v_meas) -> None:
         """Feed the estimator with the velocity measured with this pose (2, *b) [m/s] (None:

@@ -20,7 +20,9 @@ x_{k+1} = x_k - a (x_k - x_{k-1}) with a = beta dt (N - 1) on an all-to-all grap
 for a > 1 (M2).
 
 With delay compensation the predictor removes the dead time it measures; these margins then
-bound what it does not: the error of its estimate and whatever the model leaves out.
+bound what it does not: the error of its estimate and whatever the model leaves out. The
+compensated law caps the formation gain so that a misjudgement of ``model_error_s`` stays
+inside (M1) (delay.py, P4).
 """
 
 from __future__ import annotations
@@ -78,6 +80,7 @@ class DelayMargins:
     relay: bool  # the gradient term is a relay near the target (always / selective above)
     compensated: bool  # the predictor removes the dead time it measures
     compensation_reach_s: float  # the largest dead time the predictor can measure [s]
+    model_error_s: float  # how far off the predictor may be with the formation loop stable [s]
     alpha: float
     beta: float
 
@@ -128,6 +131,10 @@ class DelayMargins:
             out.append(f"delay compensation on: the predictor measures and removes dead times up "
                        f"to {self.compensation_reach_s:.2f} s; the margins above bound what it "
                        "does not model")
+            if self.model_error_s > 0.0:
+                out.append(f"a predictor off by up to {self.model_error_s:.2f} s leaves the formation "
+                           f"loop stable: its gain is capped at {0.5 / self.model_error_s:.1f} /s "
+                           "(compensation.model_error_s)")
         else:
             out.append("delay compensation off: the law as printed, the margins above are the limit")
         return out
@@ -148,4 +155,5 @@ def delay_margins(params, adjacency: np.ndarray, curvature: float, period_s: flo
         tick_coefficient=tick_coefficient(params.beta, period_s, max(n - 1, 0)),
         relay=relay, compensated=comp.enabled,
         compensation_reach_s=comp.max_delay_s if comp.enabled else 0.0,
+        model_error_s=comp.model_error_s if comp.enabled else 0.0,
         alpha=params.alpha, beta=params.beta)

@@ -204,3 +204,53 @@ def test_M2_one_tick_late_consensus_is_unstable_past_a_equal_1():
         return abs(x - x_prev)
     assert late(0.9) < 1e-3
     assert late(1.1) > 1.0
+
+
+
+def _formation_scale(model_error_s, beta=5.0, neighbours=5, tick_s=0.04):
+    params = CompensationParams(prior_delay_s=0.3, prior_lag_s=0.2, estimate=False,
+                                model_error_s=model_error_s)
+    pred = Predictor.initial(params, (1,), tick_s)
+    pred.history.push(0.0, np.zeros((2, 1)))
+    return float(pred.formation_scale(tick_s, beta, np.ones((neighbours, 1)), 1)[0])
+
+
+def test_P4_formation_gain_is_capped_by_the_tick_period_and_by_the_model_error():
+    # beta (deg + 1) = 30 /s on six agents all to all
+    assert _formation_scale(0.0) == pytest.approx((1 / 0.04) / 30.0)
+    assert _formation_scale(0.01) == pytest.approx((1 / 0.04) / 30.0)  # the tick is the tighter
+    assert _formation_scale(0.1) == pytest.approx(1 / (2 * 0.1) / 30.0)
+    assert _formation_scale(0.1, beta=0.1) == 1.0  # a gain under both caps is left alone
+    assert _formation_scale(0.1, beta=5.0, neighbours=0) == 1.0  # alone: k = beta
+
+
+def test_P4_capped_formation_gain_rests_with_a_predictor_wrong_by_the_model_error():
+    """What remains of the loop when the predictor misjudges its horizon by e is an integrator
+    behind that much dead time: the capped gain rests, the tick-only cap rings."""
+    e = 0.1
+    capped = 30.0 * _formation_scale(e)
+    assert capped * e == pytest.approx(0.5)
+    assert _delayed_integrator_peak(capped, 0.0, e) < 0.05
+    tick_only = 30.0 * _formation_scale(0.0)
+    assert _delayed_integrator_peak(tick_only, 0.0, e) > 1.0
+
+
+def _measured_model_error(true_delay_s, true_lag_s, resolution_s, seconds=20.0, dt=0.04):
+    """(P5) after flying a manoeuvring command through the simulator's own vehicle."""
+    dyn = Dynamics(dt, (2, 1), lag_s=true_lag_s, delay_s=true_delay_s)
+    pred = Predictor.initial(CompensationParams(resolution_s=resolution_s), (1,), dt)
+    pos = np.zeros((2, 1))
+    for k in range(int(seconds / dt)):
+        t = k * dt
+        u = np.array([[math.copysign(1.0, math.sin(1.3 * t))], [math.cos(0.9 * t)]])
+        pred.observe(t, np.asarray(dyn.velocity, dtype=float).reshape(2, 1))
+        pred.history.push(t, u)
+        pos = dyn.step(pos, u)
+    return float(pred.model_error_s[0])
+
+
+def test_P5_model_error_is_small_when_the_model_fits_and_the_misjudgement_when_it_cannot():
+    assert _measured_model_error(0.3, 0.2, resolution_s=0.02) < 0.04
+    # dead-time candidates 0.2 s apart and a vehicle halfway between two of them: no candidate
+    # fits its steps, the best is off by up to 0.1 s, and (P5) says so
+    assert 0.04 < _measured_model_error(0.1, 0.0, resolution_s=0.2) < 0.12

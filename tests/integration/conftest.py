@@ -59,6 +59,20 @@ def report(name: str, **numbers) -> None:
             f.write(json.dumps(line, default=float) + "\n")
 
 
+def truth_min_separation(result) -> float | None:
+    """The closest two airborne stub vehicles came, in truth [m] (None: the stub did not say)."""
+    world = (result.notes.get("sitl_status_at_end") or {}).get("world") or {}
+    return world.get("min_separation_m")
+
+
+def assert_no_agent_collision(result, ctx: str) -> None:
+    """No two airborne vehicles closer than two agent radii, judged on the stub's truth."""
+    sep = truth_min_separation(result)
+    assert sep is not None, ("the stub reported no separation", ctx)
+    contact = 2.0 * result.scenario.agents.agent_radius
+    assert sep >= contact, (f"vehicles came {sep:.3f} m apart (contact at {contact:.2f} m)", ctx)
+
+
 def failure_context(result) -> str:
     """What to read when a flight test fails: phases, exit codes, last lines of each log."""
     out = [f"exit {result.exit_code}, error {result.error!r}, run dir {result.run_dir}",

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import pytest
 
-from .conftest import (busy_while, failure_context, false_failsafes, load_average, report,
-                       require_stack, wait_for_load)
+from .conftest import (assert_no_agent_collision, busy_while, failure_context, false_failsafes,
+                       load_average, report, require_stack, truth_min_separation, wait_for_load)
 
 COMMAND_DELAY_S = 0.3
 LAG_S = 0.2
@@ -29,6 +29,7 @@ def _assert_clean_flight(result) -> None:
     assert not falses, (falses, ctx)
     assert result.located, ctx
     assert not result.collision, ctx
+    assert_no_agent_collision(result, ctx)
     assert result.agent_exit_codes == {i: 0 for i in range(1, 7)}, ctx
     for aid in range(1, 7):
         assert "landed and disarmed" in result.logs[f"agent-{aid}"].read_text(), ctx
@@ -40,6 +41,7 @@ def _measured(name: str, result, **extra) -> None:
            start_to_located_s=result.wall_start_to_located_s,
            final_centroid_error_m=None if m is None else m.final_centroid_error_m,
            min_agent_separation_m=None if m is None else m.min_agent_separation_m,
+           truth_min_separation_m=truth_min_separation(result),
            sitl_world=(result.notes.get("sitl_status_at_end") or {}).get("world"), **extra)
 
 
