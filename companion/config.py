@@ -15,9 +15,16 @@ Example (a virtual drone against the SITL stub)::
     swarm: {name: lab, members: [1, 2, 4, 5]}
     scenario: ../scenarios/lab-0.yaml
     autopilot: {url: "udpin://127.0.0.1:14542", system_id: 3}
-    pose: {source: autopilot}
+    pose: {source: autopilot, origin: {lat_deg: 47.397742, lon_deg: 8.545594}}
     mesh: {listen: ["tcp/127.0.0.1:7451"], connect: ["tcp/127.0.0.1:7448"]}
     flight: {altitude_m: 1.0}
+
+``pose.origin`` is the swarm's world origin as a latitude and longitude, the same for every
+member. With ``pose.source: autopilot`` it is required: each vehicle's local NED has its own
+origin (where its EKF started), and the agent places it in the world by that origin's offset
+from this one (companion.flight.origin); a local NED is never taken to be the world as it
+stands. The SITL stub's world origin is its georeference (sitl.telemetry.GeoRef). With
+``pose.source: mocap`` the mocap frame is the world, and ``pose.origin`` is checked but unused.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ from typing import Any, Literal
 import yaml
 
 from companion.errors import ConfigError
+from companion.flight.origin import LatLon
 from companion.limits import LIMITS, YamlTooBig, load_yaml, read_text, short
 
 # every duration a config gives (failsafe, start, mission) is at most this [s]
@@ -89,6 +97,10 @@ class FailsafeSettings:
     pose_stale_land_s: float = 3.0      # ... this long -> land
     link_lost_s: float = 1.5            # autopilot silent this long -> stop commanding
     neighbours_lost_hold_s: float = 3.0  # no neighbour this long (when the swarm has peers) -> hold
+    # A swarm of one holds: its gradient would rest on its own samples alone, which an
+    # estimator's noise spreads into a "gradient" that is not the signal's. False lets a lone
+    # agent fly the rest of the law (formation centre, avoidance), as the failsafe tests do.
+    hold_when_alone: bool = True
     watchdog_periods: float = 3.0       # control loop silent this many periods -> zero velocity
     stall_resume_s: float = 1.0         # a stall shorter than this resumes flying; longer -> land
     on_sigterm: SigtermAction = "land"
@@ -129,6 +141,7 @@ class DroneConfig:
     start: StartSettings
     records_dir: Path | None          # None: no flight record
     mission_timeout_s: float | None = None  # land after this long in offboard (None: never)
+    world_origin: LatLon | None = None     # pose.origin (required with pose.source autopilot)
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -263,6 +276,21 @@ def _multicast_group(m: _Reader) -> str | None:
                     hint="an IPv4 multicast group like 239.255.42.99, or null for unicast")
 
 
+def _world_origin(pose: _Reader, *, required: bool) -> LatLon | None:
+    """pose.origin: {lat_deg, lon_deg}, the swarm's world origin."""
+    if not pose.has("origin"):
+        if required:
+            raise pose.fail("origin", "missing: pose.source autopilot needs the swarm's world origin, "
+                                      "{lat_deg: F, lon_deg: F} (the same on every member; the SITL stub's "
+                                      "is 47.397742, 8.545594), to place this vehicle's local NED in the world")
+        return None
+    o = pose.section("origin", required=True)
+    lat = o.number("lat_deg", required=True, lo=-90.0, hi=90.0)
+    lon = o.number("lon_deg", required=True, lo=-180.0, hi=180.0)
+    o.finish()
+    return LatLon(lat, lon)
+
+
 def _resolve(base: Path, value: str) -> Path:
     p = Path(os.path.expanduser(value))
     return p if p.is_absolute() else (base / p)
@@ -352,6 +380,7 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
         mocap = mc
     elif pose.has("mocap"):
         pose.used.add("mocap")  # allowed beside source: autopilot (switch back by one word)
+    world_origin = _world_origin(pose, required=source == "autopilot")
     pose.finish()
 
     sensing = root.section("sensing")
@@ -408,6 +437,7 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
         stall_resume_s=fs_r.number("stall_resume_s", d.stall_resume_s, positive=True, hi=_MAX_WAIT_S),
         on_sigterm=fs_r.string("on_sigterm", d.on_sigterm, choices=("land", "hold")),
         land_timeout_s=fs_r.number("land_timeout_s", d.land_timeout_s, positive=True, hi=_MAX_WAIT_S),
+        hold_when_alone=fs_r.boolean("hold_when_alone", d.hold_when_alone),
     )
     if fs.pose_stale_land_s <= fs.pose_stale_hold_s:
         raise fs_r.fail("pose_stale_land_s", f"must be longer than pose_stale_hold_s ({fs.pose_stale_hold_s} s): "
@@ -440,7 +470,7 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
         system_id=system_id, pose_source=source, mocap=mocap,
         obstacles_from_mocap=obstacles_from_mocap, mesh=mesh, altitude_m=altitude,
         rate_hz=rate_hz, latency_s=latency, failsafe=fs, start=start, records_dir=records_dir,
-        mission_timeout_s=mission_timeout,
+        mission_timeout_s=mission_timeout, world_origin=world_origin,
     )
     return cfg
 

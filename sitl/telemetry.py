@@ -65,6 +65,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
     M.MAVLINK_MSG_ID_ODOMETRY: 0.0,
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 0.0,
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 0.0,
 }
 
 
@@ -159,6 +160,15 @@ def _home_position(v: "Vehicle", now: float):
                                            int(time.time() * 1e6))
 
 
+def _gps_global_origin(v: "Vehicle", now: float):
+    """The EKF origin: the stub's local NED is the world's, so it is the georeference itself."""
+    if not v.position_valid(now):
+        return None                      # PX4: no origin before the estimator has a position
+    g = v.georef
+    return M.MAVLink_gps_global_origin_message(int(round(g.lat0_deg * 1e7)), int(round(g.lon0_deg * 1e7)),
+                                               int(round(g.alt0_m * 1000)), int(time.time() * 1e6))
+
+
 def _battery_status(v: "Vehicle", now: float):
     cells = [4050] * 4 + [65535] * 6
     return M.MAVLink_battery_status_message(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, cells,
@@ -215,6 +225,7 @@ _BUILDERS: dict[int, Callable] = {
     M.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
     M.MAVLINK_MSG_ID_ODOMETRY: _odometry,
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: _gps_global_origin,
 }
 
 

@@ -436,7 +436,9 @@ class Agent:
             self.say("ended while arming: disarmed on the ground")
             return 0
         await f.takeoff(cfg.altitude_m, cfg.start.takeoff_timeout_s)
-        self.say(f"at altitude {f.telemetry.position[2]:.2f} m")
+        rel = getattr(f.telemetry, "relative_alt_m", None)
+        self.say(f"at altitude {rel:.2f} m above home" if rel is not None
+                 else f"at altitude {f.telemetry.position[2]:.2f} m")
         if self._end.is_set():
             return await self._finish(0)
 

@@ -13,7 +13,9 @@ with made-up times. What each failsafe does:
 - offboard guard: once in offboard, a mode we did not ask for means the pilot (or PX4's own
   failsafe) took the vehicle: stop commanding and never start offboard again (latched).
 - neighbours: a swarm with peers that sees none for ``neighbours_lost_hold_s`` -> HOLD until
-  one comes back (the gradient estimate needs them).
+  one comes back (the gradient estimate needs them). A swarm of one holds from the start
+  (``hold_when_alone``): with no neighbour the gradient rests on the agent's own samples alone,
+  and an estimator's noise (PX4's EKF) spreads those into a gradient that is not the signal's.
 - stalled loop: :class:`StallDetector` runs in the watchdog thread (companion.flight.watchdog).
 - start barrier: :class:`StartBarrier` waits for the expected members' liveliness, with a timeout.
 """
@@ -161,15 +163,17 @@ class OffboardGuard:
 
 @dataclass
 class NeighbourTimeout:
-    """No neighbour for ``hold_after_s`` -> hold, until one is back. Off for a swarm of one."""
+    """No neighbour for ``hold_after_s`` -> hold, until one is back. A swarm of one holds
+    throughout when ``hold_when_alone``."""
 
     hold_after_s: float
+    hold_when_alone: bool = True
     _last_seen_t: float | None = None
 
     def update(self, now: float, neighbour_count: int, expects_peers: bool) -> bool:
         """Returns True while the agent should hold for lack of neighbours."""
         if not expects_peers:
-            return False
+            return self.hold_when_alone
         # The clock starts at the first tick: a swarm that never saw anyone holds too.
         if neighbour_count > 0 or self._last_seen_t is None:
             self._last_seen_t = now
@@ -276,7 +280,7 @@ class FailsafeSupervisor:
             pose=PoseStaleness(fs.pose_stale_hold_s, fs.pose_stale_land_s),
             link=LinkMonitor(fs.link_lost_s),
             offboard=OffboardGuard(),
-            neighbours=NeighbourTimeout(fs.neighbours_lost_hold_s),
+            neighbours=NeighbourTimeout(fs.neighbours_lost_hold_s, getattr(fs, "hold_when_alone", True)),
         )
 
     def step(self, x: TickInputs) -> Decision:
@@ -296,7 +300,8 @@ class FailsafeSupervisor:
         if x.land_requested:
             actions.append((Action.LAND, "land requested"))
         if self.neighbours.update(x.now, x.neighbour_count, x.expects_peers):
-            actions.append((Action.HOLD, "no neighbours"))
+            actions.append((Action.HOLD, "no neighbours" if x.expects_peers
+                            else "alone: no neighbours to estimate the gradient with"))
         if x.stop_requested:
             actions.append((Action.HOLD, "stop requested"))
         if not actions:

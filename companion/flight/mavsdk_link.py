@@ -18,6 +18,19 @@ wakes up after the watchdog fired cannot overwrite the watchdog's zero. The same
 shows the re-send trap of DESIGN.md 5: the timer keeps sending the last setpoint until the
 heartbeat shows a mode other than OFFBOARD for 3 s, whatever our loop does.
 
+Setpoints (companion.flight.setpoint): once the altitude target is known (at offboard start,
+from home and the flight altitude), each one is horizontal velocity plus a z position target,
+so PX4 holds the altitude rather than following its height estimate's wander at vz = 0. The
+watchdog's zero goes through the same composition, so a stop also holds the altitude.
+
+World frame (companion.flight.origin): with a world origin configured, the vehicle's EKF origin
+(GPS_GLOBAL_ORIGIN) is read once after connecting, and every local position is shifted by where
+that origin sits in the world; no position is handed on before that offset is known.
+
+Altitude above home: PX4 puts home where it armed, and with GPS height home is not at local
+z = 0. GLOBAL_POSITION_INT's relative_alt is the height above home, so local down + relative
+altitude is home's local down; the takeoff is judged on relative altitude.
+
 The local position is the one telemetry stream taken on MAVSDK's own callback thread (the
 blocking plugin's subscribe) rather than through the asyncio wrapper: it is stamped the moment
 it reaches Python, stored as one tuple, and ``on_position`` (the agent's wake-up) is called
@@ -30,13 +43,17 @@ import asyncio
 import contextlib
 import logging
 import math
+import statistics
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from companion import frames
+from companion.flight import origin as world_origin_
 from companion.flight.gate import NonFiniteVelocity, SetpointGate
+from companion.flight.setpoint import altitude_target_down, compose
 
 log = logging.getLogger("companion.flight")
 
@@ -46,6 +63,10 @@ LAND_ATTEMPTS = 4   # land commands before giving up (each is MAVSDK's own retri
 # an ACK that takes longer than that is late, not lost, and ground stations wait about this long.
 COMMAND_TIMEOUT_S = 1.0
 MODE_SHOWN_WITHIN_S = 2.0   # a mode change shows in the heartbeat (1 Hz) within this [s]
+ORIGIN_REQUEST_TIMEOUT_S = 2.0   # one GPS_GLOBAL_ORIGIN request; asked again until connect's deadline
+HOME_SAMPLES = 25           # home's local down is the median of this many (down + relative altitude) pairs
+PAIR_MAX_SKEW_S = 0.1       # a local down and a relative altitude received this close make a pair
+TAKEOFF_REACHED = 0.9       # takeoff is reached at this fraction of the altitude above home
 
 
 class FlightError(RuntimeError):
@@ -71,6 +92,11 @@ class Telemetry:
     landed_state: str | None = None     # ON_GROUND, IN_AIR, TAKING_OFF, LANDING, UNKNOWN
     connected: bool = False
     last_rx_t: float | None = None      # any telemetry message
+    down_m: float | None = None         # raw local NED down [m] of the latest position
+    down_t: float | None = None
+    relative_alt_m: float | None = None  # height above home [m] (GLOBAL_POSITION_INT relative_alt)
+    home_down_m: float | None = None    # home's local NED down [m], median of recent pairs
+    seen_takeoff_mode: bool = False     # the autopilot reported TAKEOFF since the last takeoff command
     status_texts: list[str] = field(default_factory=list)
 
 
@@ -82,7 +108,11 @@ class MavsdkFlight:
     called from any thread; nothing here re-enters offboard on its own.
     """
 
-    def __init__(self, url: str, system_id: int, *, rate_hz: float = 20.0) -> None:
+    def __init__(self, url: str, system_id: int, *, rate_hz: float = 20.0,
+                 world_origin: world_origin_.LatLon | None = None) -> None:
+        """``world_origin``: the swarm's world origin; the vehicle's EKF origin is located
+        against it at connect. None: the local NED *is* the world (a mocap pose source whose
+        frame PX4 fuses as vision)."""
         self.url = url
         self.system_id = system_id
         self.rate_hz = rate_hz
@@ -95,6 +125,12 @@ class MavsdkFlight:
         self._mocap = None
         self._tasks: list[asyncio.Task] = []
         self.gate = SetpointGate(self._send_ned)
+        self.world_origin = world_origin
+        self.ekf_origin: world_origin_.LatLon | None = None
+        self.world_offset: np.ndarray | None = None if world_origin is not None else np.zeros(3)
+        self.altitude_m: float | None = None      # flight altitude above home [m] (set by takeoff)
+        self.down_target_m: float | None = None   # the altitude target in local NED down [m]
+        self._home_pairs: deque[float] = deque(maxlen=HOME_SAMPLES)
         self._yaw_deg = 0.0       # hold the heading we had when offboard began [deg, NED]
         self._vision_sent = 0
         # Called (from MAVSDK's thread) after each new local position is stored: the pose
@@ -145,6 +181,29 @@ class MavsdkFlight:
         self._start_telemetry()
         with contextlib.suppress(Exception):
             await self._telemetry_plugin.set_rate_position_velocity_ned(max(self.rate_hz, 10.0))
+        if self.world_origin is not None:
+            await self._locate_ekf_origin(deadline)
+
+    async def _locate_ekf_origin(self, deadline: float) -> None:
+        """Read the EKF origin (GPS_GLOBAL_ORIGIN, asked for until ``deadline``) and set the
+        world offset from it. The EKF has no origin until it has a position: asked again."""
+        problem = "no answer"
+        while True:
+            try:
+                o = await asyncio.wait_for(self._telemetry_plugin.get_gps_global_origin(),
+                                           ORIGIN_REQUEST_TIMEOUT_S)
+                ekf = world_origin_.LatLon(float(o.latitude_deg), float(o.longitude_deg))
+                break
+            except (Exception, asyncio.TimeoutError) as e:
+                problem = repr(e)
+            if time.monotonic() > deadline:
+                raise FlightError(f"no EKF origin (GPS_GLOBAL_ORIGIN) from the autopilot: {problem}; "
+                                  "the world position cannot be told without it")
+            await asyncio.sleep(0.5)
+        self.ekf_origin = ekf
+        self.world_offset = world_origin_.world_offset(self.world_origin, ekf)
+        log.info("EKF origin %.7f, %.7f deg: local NED origin at world (%.3f, %.3f) m",
+                 ekf.lat_deg, ekf.lon_deg, self.world_offset[0], self.world_offset[1])
 
     def _start_telemetry(self) -> None:
         t = self._telemetry_plugin
@@ -163,11 +222,17 @@ class MavsdkFlight:
             now = time.monotonic()
             try:
                 tel.last_rx_t = now
-                p = frames.ned_to_world([pv.position.north_m, pv.position.east_m, pv.position.down_m])
+                down = float(pv.position.down_m)
+                if math.isfinite(down):
+                    tel.down_m, tel.down_t = down, now
                 v = frames.ned_velocity_to_world([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
                 v_ok = bool(np.all(np.isfinite(v)))
                 if v_ok:
                     tel.velocity = v
+                offset = self.world_offset
+                if offset is None:
+                    return              # not in the world frame yet: nothing is handed on
+                p = frames.ned_to_world([pv.position.north_m, pv.position.east_m, down]) + offset
                 if np.all(np.isfinite(p)):
                     tel.position_sample = (p, v if v_ok else None, now)
                     tel.position, tel.position_t = p, now
@@ -181,6 +246,8 @@ class MavsdkFlight:
 
         def on_mode(mode, now):
             tel.flight_mode = mode.name
+            if mode.name == "TAKEOFF":
+                tel.seen_takeoff_mode = True
 
         def on_armed(armed, now):
             tel.armed = bool(armed)
@@ -188,6 +255,15 @@ class MavsdkFlight:
 
         def on_landed(state, now):
             tel.landed_state = state.name
+
+        def on_global(pos, now):
+            rel = float(pos.relative_altitude_m)
+            if not math.isfinite(rel):
+                return
+            tel.relative_alt_m = rel
+            if tel.down_t is not None and abs(now - tel.down_t) <= PAIR_MAX_SKEW_S:
+                self._home_pairs.append(tel.down_m + rel)
+                tel.home_down_m = statistics.median(self._home_pairs)
 
         def on_text(st, now):
             tel.status_texts.append(f"{st.type.name}: {st.text}")
@@ -206,6 +282,7 @@ class MavsdkFlight:
             asyncio.create_task(follow(t.subscribe_armed(), on_armed), name="tel-armed"),
             asyncio.create_task(follow(t.subscribe_landed_state(), on_landed), name="tel-landed"),
             asyncio.create_task(follow(t.subscribe_status_text(), on_text), name="tel-text"),
+            asyncio.create_task(follow(t.subscribe_position(), on_global), name="tel-global"),
             asyncio.create_task(follow_connection(), name="tel-connection"),
         ]
 
@@ -241,18 +318,24 @@ class MavsdkFlight:
         await self._wait_until("armed", lambda: self.telemetry.armed, timeout_s)
 
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
-        """Take off to ``altitude_m`` [m above the take-off point, world z up] and wait for it.
+        """Take off to ``altitude_m`` [m above home] and wait for it.
+
+        Reached: in the air and either at :data:`TAKEOFF_REACHED` of the altitude above home, or
+        the autopilot's own takeoff over (TAKEOFF, then HOLD). Local z is not the measure: with
+        GPS height home is not at local z = 0.
 
         Setting the altitude is a parameter transfer that a busy link can make slow; PX4 disarms
         a vehicle left armed on the ground for COM_DISARM_PRFLT meanwhile. That is our doing
         (we armed it moments ago), so it is armed again once; a vehicle that disarms while
         climbing, or again, fails the takeoff at once rather than at the timeout."""
         try:
+            self.altitude_m = float(altitude_m)
             await self._action.set_takeoff_altitude(float(altitude_m))
             if not self.telemetry.armed:
                 log.warning("the autopilot disarmed while the takeoff altitude was set (preflight "
                             "auto-disarm): arming again")
                 await self.arm()
+            self.telemetry.seen_takeoff_mode = False
             await self._action.takeoff()
         except FlightError:
             raise
@@ -260,22 +343,44 @@ class MavsdkFlight:
             raise FlightError(f"takeoff refused: {e}") from e
 
         def high_enough() -> bool:
-            p = self.telemetry.position
-            if p is not None and p[2] >= 0.9 * altitude_m and self.telemetry.landed_state == "IN_AIR":
-                return True
+            t = self.telemetry
+            if t.landed_state == "IN_AIR":
+                if t.relative_alt_m is not None and t.relative_alt_m >= TAKEOFF_REACHED * altitude_m:
+                    return True
+                if t.seen_takeoff_mode and t.flight_mode == "HOLD":
+                    return True         # PX4's navigator: takeoff done, loitering at the altitude
             if not self.telemetry.armed:
                 raise FlightError(f"the autopilot disarmed during takeoff (mode {self.telemetry.flight_mode}, "
                                   f"landed {self.telemetry.landed_state}; last text {self.telemetry.status_texts[-1:]})")
             return False
 
-        await self._wait_until(f"altitude {altitude_m:.2f} m", high_enough, timeout_s)
+        await self._wait_until(f"altitude {altitude_m:.2f} m above home", high_enough, timeout_s)
 
     # ------------------------------------------------------------------ offboard
 
     def _send_ned(self, north: float, east: float, down: float) -> None:
-        from mavsdk.plugins.offboard import VelocityNedYaw
+        """The gate's raw send: the velocity at the altitude target (both on any thread)."""
+        from mavsdk.plugins.offboard import PositionNedYaw, VelocityNedYaw
 
-        self._offboard_blocking.set_velocity_ned(VelocityNedYaw(north, east, down, self._yaw_deg))
+        sp = compose(north, east, down, self.down_target_m, self._yaw_deg)
+        velocity = VelocityNedYaw(sp.north_m_s, sp.east_m_s, sp.down_m_s, sp.yaw_deg)
+        position = sp.position_ned
+        if position is None:
+            self._offboard_blocking.set_velocity_ned(velocity)
+        else:
+            self._offboard_blocking.set_position_velocity_ned(PositionNedYaw(*position, sp.yaw_deg), velocity)
+
+    def _altitude_target(self) -> float | None:
+        """Local NED down of the flight altitude above home; without home's height, the
+        height we are at now (logged: the altitude then rests on the estimate we have)."""
+        t = self.telemetry
+        if self.altitude_m is not None and t.home_down_m is not None:
+            return altitude_target_down(t.home_down_m, self.altitude_m)
+        if t.down_m is not None:
+            log.warning("no height above home from the autopilot (GLOBAL_POSITION_INT): holding the "
+                        "altitude of now, local down %.2f m", t.down_m)
+            return t.down_m
+        return None
 
     async def start_offboard(self, timeout_s: float = 3.0) -> None:
         """Stream a zero setpoint, ask for OFFBOARD, and wait until the heartbeat shows it.
@@ -287,6 +392,7 @@ class MavsdkFlight:
             yaw = float((await self._telemetry_plugin.attitude_euler()).yaw_deg)
             if math.isfinite(yaw):
                 self._yaw_deg = yaw
+        self.down_target_m = self._altitude_target()
         self.gate.zero()
         try:
             await self._offboard.start()
@@ -295,7 +401,8 @@ class MavsdkFlight:
         await self._wait_until("OFFBOARD mode", lambda: self.telemetry.flight_mode == "OFFBOARD", timeout_s)
 
     def set_velocity_world(self, v_world) -> bool:
-        """Command a horizontal velocity (vx, vy) [m/s, world] holding altitude; returns whether sent."""
+        """Command a horizontal velocity (vx, vy) [m/s, world] at the altitude target; returns
+        whether sent."""
         try:
             ned = frames.world_velocity_to_ned(v_world)  # raises on non-finite
         except ValueError as e:

@@ -22,6 +22,7 @@ import yaml
 
 from companion.config import DroneConfig, check_against_scenario, load_drone_config
 from companion.errors import ConfigError
+from companion.flight.origin import LatLon
 from companion.limits import load_yaml, read_text
 from companion.scenario import Scenario, load_scenario
 from companion.swarm.ports import LOOPBACK, SwarmPorts
@@ -43,6 +44,10 @@ class AgentPlan:
     altitude_m: float
     config_path: Path
     records_dir: Path
+
+
+# The SITL stub's world origin (sitl.telemetry.GeoRef): its vehicles' EKF origin is this point.
+STUB_WORLD_ORIGIN = LatLon(47.397742, 8.545594)
 
 
 def resize_scenario(scenario: Scenario, agents: int | None, run_dir: Path) -> tuple[Scenario, Path]:
@@ -108,8 +113,10 @@ def drone_config_dict(
     rate_hz: float,
     barrier_timeout_s: float,
     failsafe: dict[str, Any] | None = None,
+    world_origin: LatLon = STUB_WORLD_ORIGIN,
 ) -> dict[str, Any]:
-    """The YAML mapping of one generated drone config (H5's format)."""
+    """The YAML mapping of one generated drone config (H5's format). ``world_origin`` is the
+    swarm's (pose.origin), the stub's georeference unless the vehicles are elsewhere."""
     agent_id = index + 1
     cfg: dict[str, Any] = {
         "agent": {"id": agent_id, "name": f"V{agent_id}", "slot": index},
@@ -117,7 +124,8 @@ def drone_config_dict(
         "scenario": str(scenario_path),
         "autopilot": {"url": f"udpin://{LOOPBACK}:{ports.mavlink_base + index}",
                       "system_id": agent_id},
-        "pose": {"source": pose_source},
+        "pose": {"source": pose_source,
+                 "origin": {"lat_deg": world_origin.lat_deg, "lon_deg": world_origin.lon_deg}},
         "mesh": {
             "listen": [ports.zenoh_endpoint(index)],
             "connect": [ports.zenoh_endpoint(j) for j in range(index)],
@@ -162,6 +170,7 @@ def write_drone_configs(
     barrier_timeout_s: float = 60.0,
     failsafe: dict[str, Any] | None = None,
     overrides: dict[int, dict[str, Any]] | None = None,
+    world_origin: LatLon = STUB_WORLD_ORIGIN,
 ) -> list[AgentPlan]:
     """Write and validate one drone config per agent; the first `mocap_agents` take their
     pose from the virtual OptiTrack, the rest from autopilot telemetry.
@@ -183,7 +192,7 @@ def write_drone_configs(
             index=i, count=count, swarm_name=swarm_name, scenario_path=scenario_path,
             ports=ports, pose_source=source, natnet=natnet, altitude_m=default_altitude(i),
             records_dir=records, mission_timeout_s=mission_timeout_s, rate_hz=rate_hz,
-            barrier_timeout_s=barrier_timeout_s, failsafe=failsafe,
+            barrier_timeout_s=barrier_timeout_s, failsafe=failsafe, world_origin=world_origin,
         )
         for section, value in (overrides or {}).get(i, {}).items():
             if isinstance(value, dict) and isinstance(data.get(section), dict):

@@ -5,7 +5,7 @@ agent: {id: 5, name: V5, slot: 3}
 swarm: {name: spacedrones, members: [1, 2, 4, 5]}
 scenario: ../scenarios/lab-1.yaml     # the lab (Table 6 room), one obstacle; lab-0/2/3 for the others
 autopilot: {url: "udpin://127.0.0.1:14541", system_id: 2}
-pose: {source: autopilot}
+pose: {source: autopilot, origin: {lat_deg: 47.397742, lon_deg: 8.545594}}   # the stub's world origin (its georeference)
 mesh:
   listen: ["tcp/192.168.1.12:7448"]
   connect: ["tcp/192.168.1.11:7447", "tcp/192.168.1.12:7447", "tcp/192.168.1.11:7448"]

@@ -103,7 +103,7 @@ class SoloFlight:
                          f"multicast_group: null, command_port: {natnet_cmd}, data_port: {natnet_data}, "
                          f"rigid_body_name: {body}, up_axis: y}}}}")
         else:
-            pose_yaml = "{source: autopilot}"
+            pose_yaml = "{source: autopilot, origin: {lat_deg: 47.397742, lon_deg: 8.545594}}"
         self.swarm = f"solo{self.zenoh_port}"
         self.records = tmp / "records"
         self.config = tmp / "drone.yaml"
@@ -115,7 +115,7 @@ autopilot: {{url: "udpin://127.0.0.1:{self.mavlink_port}", system_id: 1}}
 pose: {pose_yaml}
 mesh: {{listen: ["tcp/127.0.0.1:{self.zenoh_port}"], lease_s: 2.0}}
 flight: {{altitude_m: 0.6}}
-failsafe: {{on_sigterm: {on_sigterm}, pose_stale_land_s: 2.0{failsafe}}}
+failsafe: {{on_sigterm: {on_sigterm}, pose_stale_land_s: 2.0, hold_when_alone: false{failsafe}}}
 start: {{wait_for_command: true, barrier_timeout_s: {barrier_timeout_s}, connect_timeout_s: 20, takeoff_timeout_s: 20}}
 records: {{directory: records}}
 """)

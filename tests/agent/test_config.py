@@ -9,6 +9,7 @@ import pytest
 
 from companion.config import load_drone_config
 from companion.errors import ConfigError
+from companion.flight.origin import LatLon
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "configs" / "scenarios" / "paper-test1.yaml"
@@ -18,7 +19,7 @@ agent: {{id: 1, slot: 0}}
 swarm: {{name: test, members: [1, 2]}}
 scenario: {SCENARIO}
 autopilot: {{url: "udpin://127.0.0.1:14540", system_id: 1}}
-pose: {{source: autopilot}}
+pose: {{source: autopilot, origin: {{lat_deg: 47.397742, lon_deg: 8.545594}}}}
 mesh: {{listen: ["tcp/127.0.0.1:7447"]}}
 flight: {{altitude_m: 1.0}}
 """
@@ -62,6 +63,17 @@ def test_shipped_lab_swarm_is_the_thesis_one():
     assert [c.agent_id for c in lab] == [1, 2, 4, 5]
     assert sorted(c.slot for c in lab) == [0, 1, 2, 3]
     assert [c.pose_source for c in lab] == ["mocap", "mocap", "autopilot", "autopilot"]
+    # the virtual drones fly the stub, whose world origin is its georeference
+    assert [c.world_origin for c in lab[2:]] == [LatLon(47.397742, 8.545594)] * 2
+
+
+def test_world_origin_is_read_and_optional_beside_mocap(tmp_path):
+    cfg = load_drone_config(write(tmp_path, GOOD))
+    assert cfg.world_origin == LatLon(47.397742, 8.545594)
+    mocap = GOOD.replace("pose: {source: autopilot, origin: {lat_deg: 47.397742, lon_deg: 8.545594}}",
+                         "pose: {source: mocap, mocap: {rigid_body_name: M1}}")
+    assert mocap != GOOD
+    assert load_drone_config(write(tmp_path, mocap)).world_origin is None
 
 
 BAD = [
@@ -70,7 +82,11 @@ BAD = [
     ("agent: {id: 1, slot: 0}", "agent: {id: 1}", "agent.slot", "missing"),
     ('url: "udpin://127.0.0.1:14540"', 'url: "udp://:14540"', "autopilot.url", "udpin://"),
     ("source: autopilot", "source: gps", "pose.source", "mocap, autopilot"),
-    ("source: autopilot}", "source: mocap}", "pose.mocap", "missing"),
+    ("source: autopilot,", "source: mocap,", "pose.mocap", "missing"),
+    (", origin: {lat_deg: 47.397742, lon_deg: 8.545594}", "", "pose.origin", "world origin"),
+    ("lat_deg: 47.397742", "lat_deg: 97.4", "pose.origin.lat_deg", "[-90.0, 90.0]"),
+    ("lon_deg: 8.545594", "lon_deg: east", "pose.origin.lon_deg", "number"),
+    ("lon_deg: 8.545594}", "lon_deg: 8.545594, alt_m: 3}", "pose.origin.alt_m", "unknown key"),
     ("altitude_m: 1.0", "altitude_m: .nan", "flight.altitude_m", "finite"),
     ("altitude_m: 1.0", "altitude_m: 500", "flight.altitude_m", "[0.2, 100.0]"),
     ('listen: ["tcp/127.0.0.1:7447"]', 'listen: ["127.0.0.1:7447"]', "mesh.listen[0]", "tcp/127.0.0.1"),

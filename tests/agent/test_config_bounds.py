@@ -24,7 +24,7 @@ GOOD = textwrap.dedent(f"""
     swarm: {{name: test, members: [1, 2]}}
     scenario: {SCENARIO}
     autopilot: {{url: "udpin://127.0.0.1:14540", system_id: 1}}
-    pose: {{source: autopilot}}
+    pose: {{source: autopilot, origin: {{lat_deg: 47.397742, lon_deg: 8.545594}}}}
     mesh: {{listen: ["tcp/127.0.0.1:7447"]}}
     flight: {{altitude_m: 1.0}}
     """)

@@ -89,9 +89,22 @@ def test_no_neighbours_holds_after_the_timeout_and_resumes():
     assert not m.update(3.1, 1, True)
     assert not m.update(6.0, 0, True)
     assert m.update(6.2, 0, True)
-    assert not NeighbourTimeout(3.0).update(100.0, 0, False)   # a swarm of one never holds for this
+    assert not NeighbourTimeout(3.0, hold_when_alone=False).update(100.0, 0, False)
     never = NeighbourTimeout(3.0)
     assert not never.update(0.0, 0, True) and never.update(3.0, 0, True)  # never saw anyone
+
+
+def test_a_swarm_of_one_holds_from_the_first_tick_and_says_why():
+    """Its gradient would rest on its own samples alone (on PX4, EKF noise spreads them)."""
+    assert NeighbourTimeout(3.0).update(0.0, 0, False)
+    sup = FailsafeSupervisor.from_settings(FailsafeSettings())
+    d = sup.step(TickInputs(now=1.0, last_pose_t=1.0, last_telemetry_t=1.0, connected=True,
+                            flight_mode="OFFBOARD", neighbour_count=0, expects_peers=False))
+    assert d.action is Action.HOLD
+    assert d.reasons == ("alone: no neighbours to estimate the gradient with",)
+    flying = FailsafeSupervisor.from_settings(FailsafeSettings(hold_when_alone=False))
+    assert flying.step(TickInputs(now=1.0, last_pose_t=1.0, last_telemetry_t=1.0, connected=True,
+                                  flight_mode="OFFBOARD", neighbour_count=0, expects_peers=False)).action is Action.FLY
 
 
 def test_stall_detector_fires_once_escalates_once_and_sees_recovery():

@@ -54,7 +54,7 @@ def _agent():
     cfg = parse_drone_config({
         "agent": {"id": 1, "slot": 0}, "swarm": {"name": "j", "members": [1, 2, 3, 4, 5, 6]},
         "scenario": str(SCENARIO), "autopilot": {"url": "udpin://127.0.0.1:14540"},
-        "pose": {"source": "autopilot"}, "mesh": {"listen": ["tcp/127.0.0.1:7447"]}, "flight": {"altitude_m": 1.0},
+        "pose": {"source": "autopilot", "origin": {"lat_deg": 47.397742, "lon_deg": 8.545594}}, "mesh": {"listen": ["tcp/127.0.0.1:7447"]}, "flight": {"altitude_m": 1.0},
     })
     flight = SimpleNamespace(telemetry=SimpleNamespace(velocity=None), watchdog_zero=lambda r: None,
                              watchdog_land=lambda r: None)
@@ -114,7 +114,7 @@ def test_sigterm_ending_follows_on_sigterm(on_sigterm, expected):
     sc = load_scenario(SCENARIO)
     cfg = parse_drone_config({
         "agent": {"id": 1, "slot": 0}, "swarm": {"name": "j"}, "scenario": str(SCENARIO),
-        "autopilot": {"url": "udpin://127.0.0.1:14540"}, "pose": {"source": "autopilot"},
+        "autopilot": {"url": "udpin://127.0.0.1:14540"}, "pose": {"source": "autopilot", "origin": {"lat_deg": 47.397742, "lon_deg": 8.545594}},
         "mesh": {"listen": ["tcp/127.0.0.1:7447"]}, "flight": {"altitude_m": 1.0},
         "failsafe": {"on_sigterm": on_sigterm},
     })

@@ -98,7 +98,7 @@ def test_agent_with_a_bad_drone_config_exits_2_without_touching_the_autopilot(tm
         "swarm: {name: badcfg, members: [1]}\n"
         f"scenario: {SCENARIOS / 'paper-test1.yaml'}\n"
         "autopilot: {url: 'udpin://127.0.0.1:1', system_id: 1}\n"
-        "pose: {source: autopilot}\n"
+        "pose: {source: autopilot, origin: {lat_deg: 47.397742, lon_deg: 8.545594}}\n"
         "mesh: {listen: ['tcp/127.0.0.1:1']}\n"
         "flight: {altitude_m: 150.0}\n"  # out of range
     )

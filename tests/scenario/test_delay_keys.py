@@ -80,7 +80,7 @@ def _drone(tmp_path, scenario: Path, latency: float) -> Path:
         swarm: {{name: t, members: [1]}}
         scenario: {scenario}
         autopilot: {{url: "udpin://127.0.0.1:14540"}}
-        pose: {{source: autopilot}}
+        pose: {{source: autopilot, origin: {{lat_deg: 47.397742, lon_deg: 8.545594}}}}
         mesh: {{listen: ["tcp/127.0.0.1:7447"]}}
         flight: {{altitude_m: 1.0, latency_s: {latency}}}
     """))

@@ -1,0 +1,84 @@
+"""companion.flight.setpoint: the mixed setpoint (horizontal velocity, z position target)."""
+
+import math
+
+import pytest
+
+from companion.flight.setpoint import altitude_target_down, compose
+
+
+def test_with_a_target_the_setpoint_holds_z_and_flies_xy():
+    sp = compose(1.0, -0.5, 0.3, -1.7, 90.0)
+    pos = sp.position_ned
+    assert math.isnan(pos[0]) and math.isnan(pos[1]) and pos[2] == -1.7
+    assert (sp.north_m_s, sp.east_m_s) == (1.0, -0.5)
+    assert sp.down_m_s == 0.0          # the target owns the vertical
+    assert sp.yaw_deg == 90.0
+
+
+def test_without_a_target_it_is_velocity_only():
+    sp = compose(0.2, 0.0, 0.0, None, 0.0)
+    assert sp.position_ned is None and sp.down_m is None
+    assert (sp.north_m_s, sp.east_m_s, sp.down_m_s) == (0.2, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("v", [(math.nan, 0, 0), (0, math.inf, 0), (0, 0, -math.inf)])
+def test_a_non_finite_velocity_is_refused(v):
+    with pytest.raises(ValueError, match="velocity"):
+        compose(*v, -1.0, 0.0)
+
+
+def test_a_non_finite_target_is_refused():
+    with pytest.raises(ValueError, match="altitude target"):
+        compose(0.0, 0.0, 0.0, math.nan, 0.0)
+
+
+def test_altitude_target_is_above_home_not_above_local_zero():
+    # GPS height: home sits at local down +0.4 m; 1.5 m above home is down -1.1 m
+    assert altitude_target_down(0.4, 1.5) == pytest.approx(-1.1)
+    with pytest.raises(ValueError):
+        altitude_target_down(math.nan, 1.5)
+
+
+class RecordingOffboard:
+    """Stands in for MAVSDK's blocking Offboard plugin: records what would go out."""
+
+    def __init__(self):
+        self.sent = []
+
+    def set_velocity_ned(self, v):
+        self.sent.append(("velocity", None, (v.north_m_s, v.east_m_s, v.down_m_s)))
+
+    def set_position_velocity_ned(self, p, v):
+        self.sent.append(("position_velocity", (p.north_m, p.east_m, p.down_m), (v.north_m_s, v.east_m_s, v.down_m_s)))
+
+
+def flight_with_target(down_target):
+    from companion.flight.mavsdk_link import MavsdkFlight
+
+    f = MavsdkFlight("udpin://127.0.0.1:14540", 1)
+    f._offboard_blocking = RecordingOffboard()
+    f.down_target_m = down_target
+    return f
+
+
+def test_the_law_and_the_watchdog_both_keep_the_altitude_target():
+    import threading
+
+    f = flight_with_target(-1.2)
+    assert f.set_velocity_world([0.5, 0.25])          # world x north, y west
+    kind, pos, vel = f._offboard_blocking.sent[-1]
+    assert kind == "position_velocity" and pos[2] == pytest.approx(-1.2)
+    assert vel == pytest.approx((0.5, -0.25, 0.0))
+    t = threading.Thread(target=f.watchdog_zero, args=("test stall",))
+    t.start()
+    t.join(5)
+    kind, pos, vel = f._offboard_blocking.sent[-1]
+    assert kind == "position_velocity" and pos[2] == pytest.approx(-1.2) and vel == (0.0, 0.0, 0.0)
+    assert not f.set_velocity_world([1.0, 0.0])       # the gate stays shut after the watchdog
+
+
+def test_before_the_target_is_known_setpoints_are_velocity_only():
+    f = flight_with_target(None)
+    f.hold_velocity()
+    assert f._offboard_blocking.sent[-1] == ("velocity", None, (0.0, 0.0, 0.0))
