@@ -67,6 +67,10 @@ ORIGIN_REQUEST_TIMEOUT_S = 2.0   # one GPS_GLOBAL_ORIGIN request; asked again un
 HOME_SAMPLES = 25           # home's local down is the median of this many (down + relative altitude) pairs
 PAIR_MAX_SKEW_S = 0.1       # a local down and a relative altitude received this close make a pair
 TAKEOFF_REACHED = 0.9       # takeoff is reached at this fraction of the altitude above home
+# ... or at this fraction once PX4's own takeoff is over (TAKEOFF -> HOLD): PX4 ends it within
+# its altitude acceptance radius (NAV_MC_ALT_RAD, 0.8 m by default) and climbs on in HOLD, while
+# GPS height noise can keep the relative altitude under the first fraction for a while.
+TAKEOFF_OVER_REACHED = 0.7
 
 
 class FlightError(RuntimeError):
@@ -320,9 +324,9 @@ class MavsdkFlight:
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
         """Take off to ``altitude_m`` [m above home] and wait for it.
 
-        Reached: in the air and either at :data:`TAKEOFF_REACHED` of the altitude above home, or
-        the autopilot's own takeoff over (TAKEOFF, then HOLD). Local z is not the measure: with
-        GPS height home is not at local z = 0.
+        Reached: in the air and at :data:`TAKEOFF_REACHED` of the altitude above home, or at
+        :data:`TAKEOFF_OVER_REACHED` of it once the autopilot's own takeoff is over (TAKEOFF,
+        then HOLD). Local z is not the measure: with GPS height home is not at local z = 0.
 
         Setting the altitude is a parameter transfer that a busy link can make slow; PX4 disarms
         a vehicle left armed on the ground for COM_DISARM_PRFLT meanwhile. That is our doing
@@ -344,11 +348,12 @@ class MavsdkFlight:
 
         def high_enough() -> bool:
             t = self.telemetry
-            if t.landed_state == "IN_AIR":
-                if t.relative_alt_m is not None and t.relative_alt_m >= TAKEOFF_REACHED * altitude_m:
+            if t.landed_state == "IN_AIR" and t.relative_alt_m is not None:
+                if t.relative_alt_m >= TAKEOFF_REACHED * altitude_m:
                     return True
-                if t.seen_takeoff_mode and t.flight_mode == "HOLD":
-                    return True         # PX4's navigator: takeoff done, loitering at the altitude
+                if (t.seen_takeoff_mode and t.flight_mode == "HOLD"
+                        and t.relative_alt_m >= TAKEOFF_OVER_REACHED * altitude_m):
+                    return True
             if not self.telemetry.armed:
                 raise FlightError(f"the autopilot disarmed during takeoff (mode {self.telemetry.flight_mode}, "
                                   f"landed {self.telemetry.landed_state}; last text {self.telemetry.status_texts[-1:]})")
