@@ -43,9 +43,7 @@ import asyncio
 import contextlib
 import logging
 import math
-import statistics
 import time
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,7 +51,7 @@ import numpy as np
 from companion import frames
 from companion.flight import origin as world_origin_
 from companion.flight.gate import NonFiniteVelocity, SetpointGate
-from companion.flight.setpoint import altitude_target_down, compose
+from companion.flight.setpoint import HomeDown, altitude_target_down, compose
 
 log = logging.getLogger("companion.flight")
 
@@ -64,8 +62,6 @@ LAND_ATTEMPTS = 4   # land commands before giving up (each is MAVSDK's own retri
 COMMAND_TIMEOUT_S = 1.0
 MODE_SHOWN_WITHIN_S = 2.0   # a mode change shows in the heartbeat (1 Hz) within this [s]
 ORIGIN_REQUEST_TIMEOUT_S = 2.0   # one GPS_GLOBAL_ORIGIN request; asked again until connect's deadline
-HOME_SAMPLES = 25           # home's local down is the median of this many (down + relative altitude) pairs
-PAIR_MAX_SKEW_S = 0.1       # a local down and a relative altitude received this close make a pair
 TAKEOFF_REACHED = 0.9       # takeoff is reached at this fraction of the altitude above home
 # ... or at this fraction once PX4's own takeoff is over (TAKEOFF -> HOLD): PX4 ends it within
 # its altitude acceptance radius (NAV_MC_ALT_RAD, 0.8 m by default) and climbs on in HOLD, while
@@ -134,7 +130,7 @@ class MavsdkFlight:
         self.world_offset: np.ndarray | None = None if world_origin is not None else np.zeros(3)
         self.altitude_m: float | None = None      # flight altitude above home [m] (set by takeoff)
         self.down_target_m: float | None = None   # the altitude target in local NED down [m]
-        self._home_pairs: deque[float] = deque(maxlen=HOME_SAMPLES)
+        self._home = HomeDown()
         self._yaw_deg = 0.0       # hold the heading we had when offboard began [deg, NED]
         self._vision_sent = 0
         # Called (from MAVSDK's thread) after each new local position is stored: the pose
@@ -265,9 +261,9 @@ class MavsdkFlight:
             if not math.isfinite(rel):
                 return
             tel.relative_alt_m = rel
-            if tel.down_t is not None and abs(now - tel.down_t) <= PAIR_MAX_SKEW_S:
-                self._home_pairs.append(tel.down_m + rel)
-                tel.home_down_m = statistics.median(self._home_pairs)
+            if tel.down_t is not None:
+                climb = None if tel.velocity is None else float(tel.velocity[2])
+                tel.home_down_m = self._home.add(tel.down_m, tel.down_t, rel, now, climb)
 
         def on_text(st, now):
             tel.status_texts.append(f"{st.type.name}: {st.text}")

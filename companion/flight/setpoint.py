@@ -16,6 +16,8 @@ NaN (companion.flight.gate refuses one before it gets here).
 from __future__ import annotations
 
 import math
+import statistics
+from collections import deque
 from dataclasses import dataclass
 
 
@@ -56,3 +58,33 @@ def altitude_target_down(home_down_m: float, altitude_m: float) -> float:
     if not (math.isfinite(home_down_m) and math.isfinite(altitude_m)):
         raise ValueError(f"altitude target from home down {home_down_m!r} m and altitude {altitude_m!r} m")
     return home_down_m - altitude_m
+
+
+class HomeDown:
+    """Home's local NED down [m], from pairs of local down and height above home.
+
+    The two come in different messages (LOCAL_POSITION_NED, GLOBAL_POSITION_INT): a pair is
+    taken only when they arrived within ``max_skew_s`` of each other and the vehicle moves
+    vertically slower than ``max_climb_m_s`` (in a climb the skew would bias every pair the same
+    way). The estimate is the median of the last ``samples`` pairs, so GPS height noise and
+    an odd pair do not move it.
+    """
+
+    def __init__(self, samples: int = 50, max_skew_s: float = 0.1, max_climb_m_s: float = 0.2) -> None:
+        self._pairs: deque[float] = deque(maxlen=samples)
+        self.max_skew_s = max_skew_s
+        self.max_climb_m_s = max_climb_m_s
+
+    def add(self, down_m: float, down_t: float, relative_alt_m: float, relative_alt_t: float,
+            climb_m_s: float | None) -> float | None:
+        """Offer a pair; returns the estimate (None before the first pair)."""
+        usable = (climb_m_s is not None and abs(climb_m_s) < self.max_climb_m_s
+                  and abs(relative_alt_t - down_t) <= self.max_skew_s
+                  and math.isfinite(down_m) and math.isfinite(relative_alt_m))
+        if usable:
+            self._pairs.append(down_m + relative_alt_m)
+        return self.estimate
+
+    @property
+    def estimate(self) -> float | None:
+        return statistics.median(self._pairs) if self._pairs else None

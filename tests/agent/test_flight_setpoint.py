@@ -82,3 +82,20 @@ def test_before_the_target_is_known_setpoints_are_velocity_only():
     f = flight_with_target(None)
     f.hold_velocity()
     assert f._offboard_blocking.sent[-1] == ("velocity", None, (0.0, 0.0, 0.0))
+
+
+def test_home_down_is_the_median_of_steady_close_pairs():
+    from companion.flight.setpoint import HomeDown
+
+    h = HomeDown(samples=5)
+    assert h.estimate is None
+    for i, noise in enumerate((0.1, -0.1, 0.0, 0.3, -0.05)):
+        h.add(-1.0 + noise, 10.0 + i, 1.4 - noise, 10.02 + i, 0.0)   # home at down 0.4
+    assert h.estimate == pytest.approx(0.4)
+    # a climbing pair (skewed in time) and a pair too far apart are not taken
+    assert h.add(-0.5, 20.0, 0.5, 20.05, -0.8) == pytest.approx(0.4)
+    assert h.add(-0.5, 21.0, 2.0, 21.3, 0.0) == pytest.approx(0.4)
+    # the window moves on: after five new pairs, a new home (PX4 re-homes at arming)
+    for i in range(5):
+        h.add(-1.0, 30.0 + i, 1.2, 30.0 + i, 0.05)
+    assert h.estimate == pytest.approx(0.2)

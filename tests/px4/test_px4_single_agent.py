@@ -136,6 +136,7 @@ start: {{wait_for_command: false, barrier_timeout_s: 10, connect_timeout_s: 60, 
         # watchdog at work on a loaded machine, not a misfire)
         for misfire in ("autopilot link lost", "pose stale", "failsafe: STOP", "failsafe: LAND"):
             assert misfire not in text, f"false failsafe ({misfire}):\n{text}"
+        print("\n" + "\n".join(l for l in text.splitlines() if "companion." in l))
         print(f"\nPX4 instance {px4.instance}: moved {moved_north:.2f} m north in {t_end - t_offboard - 2:.1f} s; "
               f"height above home {min(rel):.2f}..{max(rel):.2f} m (median {statistics.median(rel):.2f})")
     finally:
