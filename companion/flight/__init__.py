@@ -3,6 +3,10 @@
 - :mod:`companion.flight.mavsdk_link`: :class:`MavsdkFlight` (connect, arm, takeoff, offboard
   velocity, hold, land, disarm, telemetry, vision forwarding) and why a second thread may stop it.
 - :mod:`companion.flight.gate`: :class:`SetpointGate`, the locked door all setpoints pass.
+- :mod:`companion.flight.setpoint`: what one setpoint says (horizontal velocity at the altitude
+  target) and home's local height.
+- :mod:`companion.flight.origin`: the vehicle's EKF origin placed in the swarm's world frame
+  (PX4's azimuthal equidistant projection).
 """
 
 from companion.flight.gate import NonFiniteVelocity, SetpointGate

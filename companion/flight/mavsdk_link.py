@@ -323,6 +323,9 @@ class MavsdkFlight:
         Reached: in the air and at :data:`TAKEOFF_REACHED` of the altitude above home, or at
         :data:`TAKEOFF_OVER_REACHED` of it once the autopilot's own takeoff is over (TAKEOFF,
         then HOLD). Local z is not the measure: with GPS height home is not at local z = 0.
+        An autopilot without a global position (vision only: no GLOBAL_POSITION_INT) has no
+        height above home; there the local frame is the mocap's, floor at z = 0, and local z
+        is the measure.
 
         Setting the altitude is a parameter transfer that a busy link can make slow; PX4 disarms
         a vehicle left armed on the ground for COM_DISARM_PRFLT meanwhile. That is our doing
@@ -344,11 +347,14 @@ class MavsdkFlight:
 
         def high_enough() -> bool:
             t = self.telemetry
-            if t.landed_state == "IN_AIR" and t.relative_alt_m is not None:
-                if t.relative_alt_m >= TAKEOFF_REACHED * altitude_m:
+            height = t.relative_alt_m
+            if height is None and t.position is not None:
+                height = float(t.position[2])      # vision only: local z above the floor
+            if t.landed_state == "IN_AIR" and height is not None:
+                if height >= TAKEOFF_REACHED * altitude_m:
                     return True
                 if (t.seen_takeoff_mode and t.flight_mode == "HOLD"
-                        and t.relative_alt_m >= TAKEOFF_OVER_REACHED * altitude_m):
+                        and height >= TAKEOFF_OVER_REACHED * altitude_m):
                     return True
             if not self.telemetry.armed:
                 raise FlightError(f"the autopilot disarmed during takeoff (mode {self.telemetry.flight_mode}, "
@@ -372,16 +378,17 @@ class MavsdkFlight:
             self._offboard_blocking.set_position_velocity_ned(PositionNedYaw(*position, sp.yaw_deg), velocity)
 
     def _altitude_target(self) -> float | None:
-        """Local NED down of the flight altitude above home; without home's height, the
-        height we are at now (logged: the altitude then rests on the estimate we have)."""
+        """Local NED down of the flight altitude above home. Without a height above home
+        (vision only), the local frame is the mocap's with the floor at z = 0, as the takeoff
+        judged it: the altitude in local z."""
         t = self.telemetry
-        if self.altitude_m is not None and t.home_down_m is not None:
+        if self.altitude_m is None:
+            return None
+        if t.home_down_m is not None:
             return altitude_target_down(t.home_down_m, self.altitude_m)
-        if t.down_m is not None:
-            log.warning("no height above home from the autopilot (GLOBAL_POSITION_INT): holding the "
-                        "altitude of now, local down %.2f m", t.down_m)
-            return t.down_m
-        return None
+        log.info("no height above home from the autopilot (no GLOBAL_POSITION_INT): altitude target "
+                 "%.2f m in local z", self.altitude_m)
+        return altitude_target_down(0.0, self.altitude_m)
 
     async def start_offboard(self, timeout_s: float = 3.0) -> None:
         """Stream a zero setpoint, ask for OFFBOARD, and wait until the heartbeat shows it.
