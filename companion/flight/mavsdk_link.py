@@ -100,6 +100,18 @@ class Telemetry:
     status_texts: list[str] = field(default_factory=list)
 
 
+def takeoff_reached(t: Telemetry, altitude_m: float) -> bool:
+    """In the air and high enough above home (see :meth:`MavsdkFlight.takeoff`)."""
+    height = t.relative_alt_m
+    if height is None and t.position is not None:
+        height = float(t.position[2])      # vision only: local z above the floor
+    if t.landed_state != "IN_AIR" or height is None:
+        return False
+    if height >= TAKEOFF_REACHED * altitude_m:
+        return True
+    return t.seen_takeoff_mode and t.flight_mode == "HOLD" and height >= TAKEOFF_OVER_REACHED * altitude_m
+
+
 class MavsdkFlight:
     """One vehicle through MAVSDK. Coroutines must run on the agent's event loop.
 
@@ -346,16 +358,8 @@ class MavsdkFlight:
             raise FlightError(f"takeoff refused: {e}") from e
 
         def high_enough() -> bool:
-            t = self.telemetry
-            height = t.relative_alt_m
-            if height is None and t.position is not None:
-                height = float(t.position[2])      # vision only: local z above the floor
-            if t.landed_state == "IN_AIR" and height is not None:
-                if height >= TAKEOFF_REACHED * altitude_m:
-                    return True
-                if (t.seen_takeoff_mode and t.flight_mode == "HOLD"
-                        and height >= TAKEOFF_OVER_REACHED * altitude_m):
-                    return True
+            if takeoff_reached(self.telemetry, altitude_m):
+                return True
             if not self.telemetry.armed:
                 raise FlightError(f"the autopilot disarmed during takeoff (mode {self.telemetry.flight_mode}, "
                                   f"landed {self.telemetry.landed_state}; last text {self.telemetry.status_texts[-1:]})")

@@ -99,3 +99,27 @@ def test_home_down_is_the_median_of_steady_close_pairs():
     for i in range(5):
         h.add(-1.0, 30.0 + i, 1.2, 30.0 + i, 0.05)
     assert h.estimate == pytest.approx(0.2)
+
+
+def test_takeoff_is_reached_above_home_not_at_local_z():
+    import numpy as np
+
+    from companion.flight.mavsdk_link import Telemetry, takeoff_reached
+
+    # GPS height: local z reads 1.6 m but the vehicle is 0.9 m above home
+    t = Telemetry(position=np.array([0.0, 0.0, 1.6]), landed_state="IN_AIR", relative_alt_m=0.9,
+                  flight_mode="TAKEOFF", seen_takeoff_mode=True)
+    assert not takeoff_reached(t, 1.5)
+    t.relative_alt_m = 1.36
+    assert takeoff_reached(t, 1.5)
+    # PX4's own takeoff over (TAKEOFF -> HOLD) within its acceptance radius: 0.7 of it will do
+    t.relative_alt_m, t.flight_mode = 1.1, "HOLD"
+    assert takeoff_reached(t, 1.5)
+    t.seen_takeoff_mode = False            # HOLD from before the takeoff command is not its end
+    assert not takeoff_reached(t, 1.5)
+    t.landed_state = "ON_GROUND"
+    t.relative_alt_m = 2.0
+    assert not takeoff_reached(t, 1.5)
+    # vision only (no global position): local z above the floor
+    v = Telemetry(position=np.array([0.0, 0.0, 0.95]), landed_state="IN_AIR")
+    assert takeoff_reached(v, 1.0)
