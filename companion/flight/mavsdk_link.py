@@ -18,8 +18,9 @@ wakes up after the watchdog fired cannot overwrite the watchdog's zero. The same
 shows the re-send trap of DESIGN.md 5: the timer keeps sending the last setpoint until the
 heartbeat shows a mode other than OFFBOARD for 3 s, whatever our loop does.
 
-Setpoints (companion.flight.setpoint): once the altitude target is known (at offboard start,
-from home and the flight altitude), each one is horizontal velocity plus a z position target,
+Setpoints (companion.flight.setpoint): once the altitude target is known (from offboard start
+on: home's local down less the flight altitude, following home's estimate as it is refined),
+each one is horizontal velocity plus a z position target,
 so PX4 holds the altitude rather than following its height estimate's wander at vz = 0. The
 watchdog's zero goes through the same composition, so a stop also holds the altitude.
 
@@ -276,6 +277,10 @@ class MavsdkFlight:
             if tel.down_t is not None:
                 climb = None if tel.velocity is None else float(tel.velocity[2])
                 tel.home_down_m = self._home.add(tel.down_m, tel.down_t, rel, now, climb)
+                if self.down_target_m is not None and tel.home_down_m is not None and self.altitude_m is not None:
+                    # in offboard: the target follows home's estimate, so that the height held
+                    # is the height above home PX4 reports
+                    self.down_target_m = altitude_target_down(tel.home_down_m, self.altitude_m)
 
         def on_text(st, now):
             tel.status_texts.append(f"{st.type.name}: {st.text}")

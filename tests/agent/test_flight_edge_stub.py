@@ -32,12 +32,12 @@ async def _fly(port: int, world_origin: LatLon) -> dict:
         await f.start_offboard()
         got["target"] = f.down_target_m
         got["home_down"] = f.telemetry.home_down_m
-        # fly north at 0.5 m/s; halfway, raise the target by 0.5 m: xy must keep its velocity
+        # fly north at 0.5 m/s; after 1 s, fly 0.5 m higher: xy must keep its velocity
         t0 = time.monotonic()
         p0 = f.telemetry.position.copy()
         while time.monotonic() - t0 < 4.0:
             if time.monotonic() - t0 > 1.0:
-                f.down_target_m = got["target"] - 0.5
+                f.altitude_m = 1.5
             f.set_velocity_world([0.5, 0.0])
             await asyncio.sleep(0.05)
         got["moved"] = f.telemetry.position - p0

@@ -116,11 +116,13 @@ start: {{wait_for_command: false, barrier_timeout_s: 10, connect_timeout_s: 60, 
 
         flown = probe.between(t_offboard + 2.0, t_end)     # 2 s: PX4 settles onto the mixed setpoint
         assert len(flown) > 50, f"the probe saw {len(flown)} positions in offboard"
-        moved_north = flown[-1][1] - flown[0][1]
+        whole = probe.between(t_offboard, t_end)
+        moved_north = whole[-1][1] - whole[0][1]
         # PX4's own silences as the probe saw them (a starved PX4 is silent to the agent too)
         px4_gap = max(b[0] - a[0] for a, b in zip(flown, flown[1:]))
-        # the law flies world +x (north) at up to 0.5 m/s for ~10 s; PX4 flies ~0.8 of a setpoint
-        assert moved_north > 1.5, f"PX4 moved {moved_north:.2f} m north in offboard:\n{out.text()}"
+        # the law flies world +x (north) from about (0, 0) towards (3, 0), at most 0.5 m/s and
+        # slowing on the way in (the formation centre term); PX4 flies ~0.8 of a setpoint
+        assert moved_north > 2.0, f"PX4 moved {moved_north:.2f} m north in offboard:\n{out.text()}"
         rel = [s[3] for s in flown]
         assert abs(statistics.median(rel) - ALTITUDE_M) < 0.3, f"median height above home {statistics.median(rel):.2f} m"
         assert min(rel) > ALTITUDE_M - 0.6 and max(rel) < ALTITUDE_M + 0.6, \
@@ -139,7 +141,7 @@ start: {{wait_for_command: false, barrier_timeout_s: 10, connect_timeout_s: 60, 
         for misfire in ("autopilot link lost", "pose stale", "failsafe: STOP", "failsafe: LAND"):
             assert misfire not in text, f"false failsafe ({misfire}):\n{text}"
         print("\n" + "\n".join(l for l in text.splitlines() if "companion." in l))
-        print(f"\nPX4 instance {px4.instance}: moved {moved_north:.2f} m north in {t_end - t_offboard - 2:.1f} s; "
+        print(f"\nPX4 instance {px4.instance}: moved {moved_north:.2f} m north in {t_end - t_offboard:.1f} s; "
               f"height above home {min(rel):.2f}..{max(rel):.2f} m (median {statistics.median(rel):.2f}); "
               f"longest PX4 silence on the GCS link {px4_gap:.3f} s")
     finally:
