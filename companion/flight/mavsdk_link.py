@@ -410,6 +410,9 @@ class MavsdkFlight:
             if math.isfinite(yaw):
                 self._yaw_deg = yaw
         self.down_target_m = self._altitude_target()
+        if self.down_target_m is not None:
+            log.info("altitude target: local down %.2f m (home at local down %s m)", self.down_target_m,
+                     "?" if self.telemetry.home_down_m is None else f"{self.telemetry.home_down_m:.2f}")
         self.gate.zero()
         try:
             await self._offboard.start()
