@@ -129,6 +129,7 @@ class DroneConfig:
     start: StartSettings
     records_dir: Path | None          # None: no flight record
     mission_timeout_s: float | None = None  # land after this long in offboard (None: never)
+    origin: tuple[float, float] | None = None  # pose.origin: swarm origin (lat, lon) [deg]
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -352,6 +353,12 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
         mocap = mc
     elif pose.has("mocap"):
         pose.used.add("mocap")  # allowed beside source: autopilot (switch back by one word)
+    origin: tuple[float, float] | None = None
+    if pose.has("origin"):
+        o = pose.section("origin")
+        origin = (o.number("lat_deg", required=True, lo=-90.0, hi=90.0),
+                  o.number("lon_deg", required=True, lo=-180.0, hi=180.0))
+        o.finish()
     pose.finish()
 
     sensing = root.section("sensing")
@@ -440,7 +447,7 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
         system_id=system_id, pose_source=source, mocap=mocap,
         obstacles_from_mocap=obstacles_from_mocap, mesh=mesh, altitude_m=altitude,
         rate_hz=rate_hz, latency_s=latency, failsafe=fs, start=start, records_dir=records_dir,
-        mission_timeout_s=mission_timeout,
+        mission_timeout_s=mission_timeout, origin=origin,
     )
     return cfg
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import signal
 import sys
 from pathlib import Path
@@ -24,6 +25,7 @@ from companion.swarm.launcher import (
     COMPENSATED_RATE_HZ, DEFAULT_SCENARIO, PRINTED_LAW_RATE_HZ, LaunchError, Launcher, SwarmOptions, SwarmResult,
 )
 from companion.swarm.procs import ProcessSupervisor
+from companion.swarm.px4 import DEFAULT_INSTANCES, PX4_DIR_ENV, PX4_INSTANCES_ENV, parse_instance_range
 from companion.swarm.summary import summary_dict, write_plots
 from companion.swarm.table import LiveDisplay
 
@@ -53,6 +55,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"agents' control rate [Hz] (default {COMPENSATED_RATE_HZ:.0f} for "
                              f"the compensated law, {PRINTED_LAW_RATE_HZ:.0f} for the law as "
                              "printed: see companion/swarm/launcher.py)")
+    parser.add_argument("--px4", nargs="?", const="", default=None, metavar="DIR",
+                        help="fly real PX4 SITL (SIH) instead of the stub: DIR is a PX4 SITL build "
+                             f"folder with bin/px4 and etc/ (without DIR: ${PX4_DIR_ENV})")
+    parser.add_argument("--px4-agents", type=int, default=None, metavar="K",
+                        help="only the last K agents fly PX4, the others the stub, one swarm "
+                             f"(implies --px4; default with --px4: every agent)")
+    parser.add_argument("--px4-instances", default=None, metavar="LO-HI",
+                        help="PX4 instance numbers it may take, the free ones lowest first "
+                             f"(default ${PX4_INSTANCES_ENV}, else "
+                             f"{DEFAULT_INSTANCES[0]}-{DEFAULT_INSTANCES[1]})")
 
 
 def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
@@ -61,7 +73,8 @@ def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
     verdict = "LOCATED" if result.located else "NOT LOCATED"
     if result.collision:
         verdict += ", COLLISION"
-    print(f"{sc.name}: {sc.agents.count} SITL agents, algorithm {sc.algorithm}: {verdict}")
+    on_px4 = f" ({len(result.px4)} on PX4 SITL)" if result.px4 else ""
+    print(f"{sc.name}: {sc.agents.count} SITL agents{on_px4}, algorithm {sc.algorithm}: {verdict}")
     if result.wall_start_to_located_s is not None:
         print(f"  time to locate: {result.wall_start_to_located_s:.1f} s after start "
               f"({result.wall_launch_to_located_s:.1f} s after launch)")
@@ -69,13 +82,36 @@ def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
           f"residual speed {m.residual_speed_mps:.3f} m/s")
     print(f"  min obstacle distance {m.min_obstacle_distance_m:.3f} m, "
           f"min agent separation {m.min_agent_separation_m:.3f} m")
+    for v in result.px4:
+        print(f"  agent {v['agent']}: PX4 instance {v['instance']} (pid {v['pid']}, "
+              f"exit {v['exit_code']}), log {v['log']}")
     print(f"  run directory (configs, logs, flight records): {result.run_dir}")
 
 
+def px4_settings(args: argparse.Namespace, env: dict[str, str]) -> tuple[Path | None, tuple[int, int]]:
+    """(PX4 build folder or None for the stub, instance range) from the flags and environment.
+
+    `--px4 DIR` names the folder; a bare `--px4` (or `--px4-agents K` alone) takes it from
+    COMPANION_PX4_DIR. The variable alone never switches PX4 on: the default stays the stub."""
+    wants = args.px4 is not None or args.px4_agents is not None
+    folder = args.px4 or (env.get(PX4_DIR_ENV, "") if wants else "")
+    if wants and not folder:
+        raise ValueError(f"--px4: give a PX4 SITL build folder (--px4 DIR) or set {PX4_DIR_ENV}")
+    text = args.px4_instances or env.get(PX4_INSTANCES_ENV)
+    instances = parse_instance_range(text) if text else DEFAULT_INSTANCES
+    return (Path(folder) if folder else None), instances
+
+
 def run(args: argparse.Namespace) -> int:
+    try:
+        px4_dir, instances = px4_settings(args, dict(os.environ))
+    except ValueError as exc:
+        print(f"companion swarm: {exc}", file=sys.stderr)
+        return 2
     opts = SwarmOptions(
         scenario_path=args.scenario, agents=args.agents, mocap_agents=args.mocap_agents,
         timeout_s=args.timeout, run_dir=args.run_dir, rate_hz=args.rate,
+        px4_dir=px4_dir, px4_agents=args.px4_agents, px4_instances=instances,
     )
     display = LiveDisplay(sys.stderr)
     # Agents land on SIGTERM before they exit: give them the time a landing takes.

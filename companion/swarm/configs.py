@@ -5,7 +5,8 @@ that module's own loader before any process starts, so that a launcher bug shows
 ConfigError naming the generated file rather than as an agent that never takes off.
 
 Identity: agent i (0-based) has agent id i + 1, formation slot i, flies SITL vehicle i
-(MAVLink system id i + 1, UDP port mavlink_base + i). Mesh: agent i listens on its own
+(MAVLink system id i + 1, UDP port mavlink_base + i), or the PX4 instance the launcher gave it
+(its own link, system id and the swarm origin that places PX4's frame in the world). Mesh: agent i listens on its own
 port and connects to the listen ports of agents 0..i-1; the launcher's observer connects to
 every agent, so the graph is complete without scouting.
 """
@@ -31,6 +32,17 @@ _RESIZABLE = ("circle", "rotating_circle")
 
 
 @dataclass(frozen=True)
+class AutopilotLink:
+    """An agent's autopilot when it is not the stub's vehicle: a real PX4 instance.
+
+    origin: the swarm origin (lat, lon) [deg] the agent takes PX4's global position against."""
+
+    url: str
+    system_id: int
+    origin: tuple[float, float]
+
+
+@dataclass(frozen=True)
 class AgentPlan:
     """What the launcher decided for agent `index` (0-based)."""
 
@@ -38,7 +50,8 @@ class AgentPlan:
     agent_id: int
     name: str
     pose_source: str  # "autopilot" | "mocap"
-    mavlink_port: int
+    autopilot: str    # "stub" | "px4"
+    autopilot_url: str
     zenoh_endpoint: str
     altitude_m: float
     config_path: Path
@@ -108,15 +121,17 @@ def drone_config_dict(
     rate_hz: float,
     barrier_timeout_s: float,
     failsafe: dict[str, Any] | None = None,
+    link: AutopilotLink | None = None,
 ) -> dict[str, Any]:
-    """The YAML mapping of one generated drone config (H5's format)."""
+    """The YAML mapping of one generated drone config (H5's format); `link` flies a PX4
+    instance instead of the stub's vehicle."""
     agent_id = index + 1
     cfg: dict[str, Any] = {
         "agent": {"id": agent_id, "name": f"V{agent_id}", "slot": index},
         "swarm": {"name": swarm_name, "members": list(range(1, count + 1))},
         "scenario": str(scenario_path),
-        "autopilot": {"url": f"udpin://{LOOPBACK}:{ports.mavlink_base + index}",
-                      "system_id": agent_id},
+        "autopilot": ({"url": f"udpin://{LOOPBACK}:{ports.mavlink_base + index}", "system_id": agent_id}
+                      if link is None else {"url": link.url, "system_id": link.system_id}),
         "pose": {"source": pose_source},
         "mesh": {
             "listen": [ports.zenoh_endpoint(index)],
@@ -129,6 +144,8 @@ def drone_config_dict(
         "start": {"barrier_timeout_s": barrier_timeout_s, "wait_for_command": True},
         "records": {"directory": str(records_dir)},
     }
+    if link is not None:
+        cfg["pose"]["origin"] = {"lat_deg": link.origin[0], "lon_deg": link.origin[1]}
     if mission_timeout_s is not None:
         # The agents' own net: if the launcher dies, they still land by themselves.
         cfg["flight"]["mission_timeout_s"] = mission_timeout_s
@@ -162,9 +179,11 @@ def write_drone_configs(
     barrier_timeout_s: float = 60.0,
     failsafe: dict[str, Any] | None = None,
     overrides: dict[int, dict[str, Any]] | None = None,
+    links: dict[int, AutopilotLink] | None = None,
 ) -> list[AgentPlan]:
     """Write and validate one drone config per agent; the first `mocap_agents` take their
-    pose from the virtual OptiTrack, the rest from autopilot telemetry.
+    pose from the virtual OptiTrack, the rest from autopilot telemetry. `links` maps an
+    agent index to the PX4 instance it flies (the others fly the stub's vehicle).
 
     `overrides` maps an agent index to a dict merged (one level deep per section) into its
     config: how tests make one drone's config bad on purpose.
@@ -178,12 +197,15 @@ def write_drone_configs(
     plans = []
     for i in range(count):
         source = "mocap" if i < mocap_agents else "autopilot"
+        link = (links or {}).get(i)
+        if link is not None and source == "mocap":
+            raise ValueError(f"agent {i + 1} cannot fly PX4 and take its pose from the stub's OptiTrack")
         records = run_dir / "records" / f"agent-{i + 1}"
         data = drone_config_dict(
             index=i, count=count, swarm_name=swarm_name, scenario_path=scenario_path,
             ports=ports, pose_source=source, natnet=natnet, altitude_m=default_altitude(i),
             records_dir=records, mission_timeout_s=mission_timeout_s, rate_hz=rate_hz,
-            barrier_timeout_s=barrier_timeout_s, failsafe=failsafe,
+            barrier_timeout_s=barrier_timeout_s, failsafe=failsafe, link=link,
         )
         for section, value in (overrides or {}).get(i, {}).items():
             if isinstance(value, dict) and isinstance(data.get(section), dict):
@@ -197,7 +219,8 @@ def write_drone_configs(
         )
         plans.append(AgentPlan(
             index=i, agent_id=i + 1, name=f"V{i + 1}", pose_source=source,
-            mavlink_port=ports.mavlink_base + i, zenoh_endpoint=ports.zenoh_endpoint(i),
+            autopilot="stub" if link is None else "px4", autopilot_url=data["autopilot"]["url"],
+            zenoh_endpoint=ports.zenoh_endpoint(i),
             altitude_m=default_altitude(i), config_path=path, records_dir=records,
         ))
     return plans

@@ -37,12 +37,17 @@ import numpy as np
 
 from companion.errors import ConfigError
 from companion.scenario import Scenario, load_scenario
+from companion.geo import GeoOrigin
 from companion.swarm.configs import (
-    AgentPlan, resize_scenario, validate_drone_config, write_drone_configs,
+    AgentPlan, AutopilotLink, resize_scenario, validate_drone_config, write_drone_configs,
 )
 from companion.swarm.observer import ObservedState, SwarmObserver
 from companion.swarm.ports import SwarmPorts, allocate_swarm_ports
 from companion.swarm.procs import Child, ChildExited, ProcessSupervisor, parse_ready_line
+from companion.swarm.px4 import (
+    DEFAULT_INSTANCES, Px4Build, Px4StartError, Px4Vehicle, allocate_instances, find_px4_build,
+    link_px4_commands, plan_vehicles, px4_argv, px4_env, ready_line,
+)
 from companion.swarm.summary import any_collision, eps_for_scenario, evaluate_members
 from companion.swarm.table import AgentView, LiveDisplay, SwarmView
 from companion.swarm.trajectory import TrackRecorder, centroid_path, centroid_speed
@@ -126,6 +131,11 @@ class SwarmOptions:
     actions: list[TimedAction] = field(default_factory=list)
     on_agents_started: Callable[["SwarmContext"], Any] | None = None  # tests: watch start-up
     validate_configs: bool = True       # tests turn this off to hand a bad config to an agent
+    # Real PX4: a SITL build folder (bin/px4, etc/); None flies every agent on the stub.
+    px4_dir: Path | None = None
+    px4_agents: int | None = None       # the last K agents fly PX4 (None: all of them)
+    px4_instances: tuple[int, int] = DEFAULT_INSTANCES  # instance numbers it may take
+    origin: GeoOrigin = field(default_factory=GeoOrigin)  # the world's (0, 0) on the globe
 
 
 @dataclass
@@ -137,10 +147,11 @@ class SwarmContext:
     ready: dict[str, Any]
     plans: list[AgentPlan]
     agents: dict[int, Child]            # by agent index
-    sitl: Child
+    sitl: Child | None                  # None when every agent flies PX4
     observer: SwarmObserver
     run_dir: Path
     swarm_name: str = ""
+    px4: dict[int, Px4Vehicle] = field(default_factory=dict)  # by agent index
     t_start: float | None = None        # time.monotonic() of the start command
     notes: dict[str, Any] = field(default_factory=dict)  # actions leave results here
 
@@ -172,6 +183,8 @@ class SwarmResult:
     logs: dict[str, Path] = field(default_factory=dict)
     records: list[Path] = field(default_factory=list)
     notes: dict[str, Any] = field(default_factory=dict)
+    px4: list[dict[str, Any]] = field(default_factory=list)  # Px4Vehicle.summary() per PX4 agent
+    px4_dir: Path | None = None
 
 
 class LaunchError(RuntimeError):
@@ -255,6 +268,7 @@ class Launcher:
         if not 0 <= opts.mocap_agents <= count:
             raise ConfigError(base_scenario.path, "agents.count",
                               f"--mocap-agents {opts.mocap_agents} must be between 0 and {count}")
+        build, px4_indices = self._px4_choice(base_scenario, count)  # bad folder: before anything
         run_dir = make_run_dir(opts, base_scenario.name)
         res.run_dir = run_dir
         try:
@@ -268,34 +282,34 @@ class Launcher:
         swarm_name = opts.swarm_name or f"sitl-{os.getpid()}-{int(time.time() * 1000) % 10**8}"
         ports = allocate_swarm_ports(n)
         self.sup.log_dir = run_dir / "logs"
+        with_stub = len(px4_indices) < n  # every agent on PX4: no stub to run
 
-        sitl = await self.sup.spawn(
-            "sitl", sitl_argv(scenario_path, ports, opts.mocap_agents > 0, opts.sitl_args), tier=0)
-        res.logs["sitl"] = run_dir / "logs" / "sitl.log"
+        sitl: Child | None = None
+        agents: dict[int, Child] = {}
+        px4: dict[int, Px4Vehicle] = {}
         try:
-            try:
-                ready = await sitl.wait_for_line(parse_ready_line, opts.startup_timeout_s,
-                                                 "JSON ready line")
-            except (ChildExited, TimeoutError) as exc:
-                raise LaunchError(f"the SITL world did not start: {exc}") from None
-            if len(ready["vehicles"]) != n:
-                raise LaunchError(f"SITL started {len(ready['vehicles'])} vehicles, the scenario has {n}")
-            for i, v in enumerate(ready["vehicles"]):
-                if v["mavlink_port"] != ports.mavlink_base + i:
-                    raise LaunchError(f"SITL vehicle {i} sends to port {v['mavlink_port']}, "
-                                      f"expected {ports.mavlink_base + i}")
-            natnet = natnet_from_ready(ready, n)
+            if with_stub:
+                sitl = await self.sup.spawn(
+                    "sitl", sitl_argv(scenario_path, ports, opts.mocap_agents > 0, opts.sitl_args),
+                    tier=0)
+                res.logs["sitl"] = run_dir / "logs" / "sitl.log"
+            if build is not None:
+                px4 = await self._start_px4(build, scenario, px4_indices, run_dir)
+            ready = await self._wait_autopilots(sitl, px4, ports, n) if with_stub or px4 else {}
+            natnet = natnet_from_ready(ready, n) if with_stub else None
             if opts.mocap_agents and natnet is None:
                 raise LaunchError("--mocap-agents needs the SITL world's virtual OptiTrack, "
                                   "but its ready line announced no NatNet stream")
 
+            links = {i: AutopilotLink(v.url, v.system_id, (opts.origin.lat_deg, opts.origin.lon_deg))
+                     for i, v in px4.items()}
             plans = write_drone_configs(
                 scenario=scenario, scenario_path=scenario_path, ports=ports, run_dir=run_dir,
                 swarm_name=swarm_name, mocap_agents=opts.mocap_agents, natnet=natnet,
                 mission_timeout_s=opts.timeout_s + 30.0,
                 rate_hz=opts.rate_hz if opts.rate_hz is not None else default_rate_hz(scenario),
                 barrier_timeout_s=opts.startup_timeout_s, failsafe=opts.failsafe,
-                overrides=opts.config_overrides)
+                overrides=opts.config_overrides, links=links)
             if opts.validate_configs:
                 for p in plans:
                     validate_drone_config(p.config_path, scenario)  # ConfigError -> exit 2
@@ -305,7 +319,6 @@ class Launcher:
                 connect=[p.zenoh_endpoint for p in plans], agent_ids=[p.agent_id for p in plans])
             observer.open()
             try:
-                agents: dict[int, Child] = {}
                 for p in plans:
                     env = {**os.environ, **opts.agent_env.get(p.index, {})}
                     agents[p.index] = await self.sup.spawn(
@@ -315,8 +328,9 @@ class Launcher:
                     res.logs[f"agent-{p.agent_id}"] = run_dir / "logs" / f"agent-{p.agent_id}.log"
                 ctx = SwarmContext(scenario=scenario, ports=ports, ready=ready, plans=plans,
                                    agents=agents, sitl=sitl, observer=observer, run_dir=run_dir,
-                                   swarm_name=swarm_name)
-                self.say(f"[swarm] {n} agents of {scenario.name} starting; run directory {run_dir}")
+                                   swarm_name=swarm_name, px4=px4)
+                on_px4 = f", {len(px4)} on PX4 SITL" if px4 else ""
+                self.say(f"[swarm] {n} agents of {scenario.name}{on_px4} starting; run directory {run_dir}")
                 if opts.on_agents_started is not None:
                     opts.on_agents_started(ctx)
                 await self._wait_ready(ctx)
@@ -325,32 +339,124 @@ class Launcher:
                 self.say(f"[swarm] all {n} agents ready (on the ground, waiting) after "
                          f"{res.wall_launch_to_start_s:.1f} s: start")
                 track = await self._fly(ctx)
-                res.notes["sitl_status_at_end"] = await _sitl_status(ctx)
+                if sitl is not None:
+                    # The stub's truth covers its own vehicles only; PX4 vehicles are judged,
+                    # like every vehicle, from what their agents say on the mesh.
+                    res.notes["sitl_status_at_end"] = await _sitl_status(ctx)
                 if res.wall_start_to_located_s is not None:
                     res.wall_launch_to_located_s = res.wall_launch_to_start_s + res.wall_start_to_located_s
                 await self._land(ctx)
                 res.notes.update(ctx.notes)
             finally:
-                await asyncio.shield(self.sup.stop_all())  # agents land, then the world stops
+                await asyncio.shield(self.sup.stop_all())  # agents land, then the autopilots stop
                 stats = getattr(observer, "stats", None)
                 if stats is not None:
                     res.notes["observer_mesh_stats"] = stats
                 observer.close()
         finally:
             # Whatever happened above (a refused config, a dead child, Ctrl-C): nothing we
-            # started outlives this call.
+            # started outlives this call, PX4 instances included.
             await asyncio.shield(self.sup.stop_all())
-        res.sitl_exit_code = sitl.returncode
+            res.px4 = [v.summary() for _, v in sorted(px4.items())]
+        res.sitl_exit_code = None if sitl is None else sitl.returncode
         res.agent_exit_codes = {p.agent_id: agents[p.index].returncode for p in plans}
         res.records = sorted(q for p in plans if p.records_dir.is_dir()
                              for q in p.records_dir.rglob("*") if q.is_file())
         self._evaluate(scenario, track)
         return res
 
+    # ------------------------------------------------------------------------ autopilots
+    def _px4_choice(self, scenario: Scenario, count: int) -> tuple[Px4Build | None, list[int]]:
+        """The PX4 build folder (validated) and the agent indices that fly it: the last K."""
+        opts = self.opts
+        if opts.px4_dir is None:
+            if opts.px4_agents:
+                raise ConfigError(scenario.path, "--px4-agents", "needs a PX4 build folder "
+                                  "(--px4 DIR or COMPANION_PX4_DIR)")
+            return None, []
+        build = find_px4_build(opts.px4_dir)
+        self.result.px4_dir = build.root
+        k = count if opts.px4_agents is None else opts.px4_agents
+        if not 0 <= k <= count:
+            raise ConfigError(scenario.path, "--px4-agents", f"must be between 0 and {count}, got {k}")
+        if opts.mocap_agents + k > count:
+            raise ConfigError(scenario.path, "--px4-agents",
+                              f"{k} PX4 agents and {opts.mocap_agents} mocap agents are more than "
+                              f"{count} agents (mocap agents fly the stub)")
+        if 0 < k < count:
+            _check_stub_origin(opts.origin, scenario)
+        return build, list(range(count - k, count))
+
+    async def _start_px4(self, build: Px4Build, scenario: Scenario, indices: list[int],
+                         run_dir: Path) -> dict[int, Px4Vehicle]:
+        """One PX4 SIH process per index, each homed at its agent's start in the world."""
+        if not indices:
+            return {}
+        try:
+            instances = allocate_instances(len(indices), self.opts.px4_instances)
+        except Px4StartError as exc:
+            raise LaunchError(str(exc)) from None
+        starts = [tuple(map(float, scenario.start_positions()[i])) for i in indices]
+        vehicles = plan_vehicles(indices, starts, self.opts.origin, instances, run_dir)
+        binary = link_px4_commands(build, run_dir / "px4" / "bin")
+        out: dict[int, Px4Vehicle] = {}
+        for v in vehicles:
+            v.workdir.mkdir(parents=True, exist_ok=False)  # a fresh instance: no old parameters
+            v.child = await self.sup.spawn(v.name, px4_argv(binary, build, v.instance),
+                                           env=px4_env(v.home, os.environ), cwd=v.workdir, tier=0)
+            out[v.index] = v
+            self.result.logs[v.name] = run_dir / "logs" / f"{v.name}.log"
+            self.say(f"[swarm] agent {v.agent_id}: PX4 instance {v.instance} (pid {v.child.pid}), "
+                     f"home {v.home[0]:.7f}, {v.home[1]:.7f}")
+        self.result.px4 = [v.summary() for v in vehicles]
+        return out
+
+    async def _wait_autopilots(self, sitl: Child | None, px4: dict[int, Px4Vehicle],
+                               ports: SwarmPorts, n: int) -> dict[str, Any]:
+        """Every autopilot ready: the stub's JSON ready line, each PX4's "Ready for takeoff!"."""
+        timeout = self.opts.startup_timeout_s
+
+        async def stub() -> dict[str, Any]:
+            assert sitl is not None
+            try:
+                ready = await sitl.wait_for_line(parse_ready_line, timeout, "JSON ready line")
+            except (ChildExited, TimeoutError) as exc:
+                raise LaunchError(f"the SITL world did not start: {exc}") from None
+            if len(ready["vehicles"]) != n:
+                raise LaunchError(f"SITL started {len(ready['vehicles'])} vehicles, the scenario has {n}")
+            for i, v in enumerate(ready["vehicles"]):
+                if v["mavlink_port"] != ports.mavlink_base + i:
+                    raise LaunchError(f"SITL vehicle {i} sends to port {v['mavlink_port']}, "
+                                      f"expected {ports.mavlink_base + i}")
+            return ready
+
+        async def one_px4(v: Px4Vehicle) -> None:
+            assert v.child is not None
+            try:
+                await v.child.wait_for_line(ready_line, timeout, f"'Ready for takeoff!'")
+            except (ChildExited, TimeoutError, Px4StartError) as exc:
+                raise LaunchError(f"PX4 instance {v.instance} for agent {v.agent_id} did not "
+                                  f"start: {exc} (log {v.child.log_path})") from None
+
+        waits = [asyncio.ensure_future(stub())] if sitl is not None else []
+        waits += [asyncio.ensure_future(one_px4(v)) for v in px4.values()]
+        try:
+            done = await asyncio.gather(*waits)
+        except BaseException:
+            for w in waits:
+                w.cancel()
+            await asyncio.gather(*waits, return_exceptions=True)
+            raise
+        return done[0] if sitl is not None else {}
+
     # ------------------------------------------------------------------------- start-up
     def _check_children(self, ctx: SwarmContext, waiting_for: str) -> None:
-        if not ctx.sitl.alive:
+        if ctx.sitl is not None and not ctx.sitl.alive:
             raise LaunchError(str(ChildExited(ctx.sitl, waiting_for)))
+        for v in ctx.px4.values():
+            if v.child is not None and not v.child.alive:
+                raise LaunchError(f"PX4 instance {v.instance} for agent {v.agent_id}: "
+                                  f"{ChildExited(v.child, waiting_for)}")
         for child in ctx.agents.values():
             if not child.alive:
                 # An agent that refuses its config exits 2 before touching the autopilot;
@@ -398,6 +504,7 @@ class Launcher:
         next_view = next_judge = 0.0
         last_start_resend = time.monotonic()
         judge = _LocatedJudge(ctx.scenario)
+        lost: set[str] = set()
         try:
             while True:
                 now = time.monotonic()
@@ -437,8 +544,15 @@ class Launcher:
                 if t >= opts.timeout_s:
                     self.say(f"[swarm] timeout after {opts.timeout_s:.0f} s: landing")
                     break
-                if not ctx.sitl.alive:
+                if ctx.sitl is not None and not ctx.sitl.alive:
                     raise LaunchError(str(ChildExited(ctx.sitl, "the end of the mission")))
+                # A PX4 process that ends in flight is one vehicle lost (its agent's link-loss
+                # failsafe answers it), not the end of the world the others fly in.
+                for v in ctx.px4.values():
+                    if v.child is not None and not v.child.alive and v.name not in lost:
+                        lost.add(v.name)
+                        self.say(f"[swarm] t={t:.1f} s: PX4 instance {v.instance} (agent "
+                                 f"{v.agent_id}) exited with code {v.child.returncode}")
                 if not any(c.alive for c in ctx.agents.values()):
                     self.say("[swarm] every agent process has exited")
                     break
@@ -547,6 +661,18 @@ async def _sitl_status(ctx: SwarmContext) -> dict[str, Any] | None:
         return await asyncio.to_thread(query_status, int(ctx.ready["control_port"]))
     except Exception as exc:  # a status query must never end a flight
         return {"error": repr(exc)}
+
+
+def _check_stub_origin(origin: GeoOrigin, scenario: Scenario) -> None:
+    """A mixed swarm has one world: the stub's local frame, whose global origin must be the
+    origin the PX4 homes are placed around."""
+    from sitl.telemetry import GeoRef
+
+    stub = GeoRef()
+    if abs(stub.lat0_deg - origin.lat_deg) > 1e-9 or abs(stub.lon0_deg - origin.lon_deg) > 1e-9:
+        raise ConfigError(scenario.path, "origin",
+                          f"a swarm mixing PX4 and the stub needs the stub's origin "
+                          f"({stub.lat0_deg}, {stub.lon0_deg}), got ({origin.lat_deg}, {origin.lon_deg})")
 
 
 class _LocatedJudge:

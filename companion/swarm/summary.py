@@ -89,6 +89,9 @@ def summary_dict(result, eps_m: float) -> dict[str, Any]:
         "agent_exit_codes": {str(k): v for k, v in result.agent_exit_codes.items()},
         "run_dir": str(result.run_dir),
         "records": [str(p) for p in result.records],
+        # Agents that flew real PX4 SITL: instance, pid, home and PX4's own log, each.
+        "px4_dir": None if result.px4_dir is None else str(result.px4_dir),
+        "px4": list(result.px4),
     }
     return summary
 
