@@ -259,7 +259,7 @@ def plan_vehicles(indices: list[int], starts: list[tuple[float, float]], origin:
     """One PX4 vehicle per agent index, its home at the agent's world start position."""
     out = []
     for index, (x, y), n in zip(indices, starts, instances, strict=True):
-        lat, lon = origin.to_global(x, y)
+        lat, lon = origin.world_to_global(x, y)
         out.append(Px4Vehicle(index=index, instance=n, home=(lat, lon, origin.alt_m),
                               workdir=run_dir / "px4" / f"instance-{n}"))
     return out
