@@ -1,0 +1,214 @@
+"""The launcher against real PX4 v1.16 SITL (SIH): homes where the scenario puts each vehicle,
+and not one PX4 process left behind, whatever ends the run.
+
+The PX4 build folder comes from COMPANION_PX4_DIR: without it these tests skip with one line,
+in CI (CI set) they fail. COMPANION_PX4_INSTANCES (LO-HI) limits the instance numbers used.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from companion.geo import GeoOrigin
+from companion.swarm import px4
+
+from .conftest import REPO, SCENARIOS, require_stack
+
+pytestmark = [pytest.mark.px4, pytest.mark.slow]
+
+PY = sys.executable
+START_TIMEOUT_S = 120.0  # PX4 says "Ready for takeoff!" after ~5 s idle; a loaded machine takes longer
+GPS_NOISE_M = 1.5        # SIH's GPS: home and position within this of where they were placed
+
+
+@pytest.fixture(scope="module")
+def px4_dir() -> Path:
+    folder = os.environ.get(px4.PX4_DIR_ENV)
+    if not folder:
+        if os.environ.get("CI"):
+            pytest.fail(f"{px4.PX4_DIR_ENV} is not set in CI: the real-PX4 tests must run there")
+        pytest.skip(f"{px4.PX4_DIR_ENV} is not set: real-PX4 tests skipped")
+    return px4.find_px4_build(folder).root
+
+
+def instance_range() -> tuple[int, int]:
+    return px4.parse_instance_range(os.environ.get(px4.PX4_INSTANCES_ENV, "1-254"))
+
+
+def px4_alive(pid: int) -> bool:
+    """Whether `pid` is still a live PX4 process (not reaped, not a zombie, not reused)."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as f:
+            state = f.read().rsplit(")", 1)[1].split()[0]
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            cmd = f.read()
+    except OSError:
+        return False
+    return state not in ("Z", "X") and b"px4" in cmd
+
+
+def _wait_gone(pids, timeout=30.0) -> list[int]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        left = [p for p in pids if px4_alive(p)]
+        if not left:
+            return []
+        time.sleep(0.2)
+    return [p for p in pids if px4_alive(p)]
+
+
+# -------------------------------------------------------------------------- home placement
+
+def _gcs_position(instance: int, timeout: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(HOME_POSITION lat/lon, GLOBAL_POSITION_INT lat/lon) [deg] from the instance's GCS
+    link (never its API link: PX4 answers the first sender there for good)."""
+    from pymavlink import mavutil
+
+    link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{px4.bound_udp_ports(instance)['gcs']}",
+                                      source_system=250)
+    home = glob = None
+    deadline = time.monotonic() + timeout
+    last_hb = 0.0
+    try:
+        while time.monotonic() < deadline and (home is None or glob is None):
+            if time.monotonic() - last_hb > 0.5:
+                link.mav.heartbeat_send(6, 8, 0, 0, 0)  # a GCS: PX4 then streams to us
+                last_hb = time.monotonic()
+            msg = link.recv_match(type=["HOME_POSITION", "GLOBAL_POSITION_INT"], blocking=True,
+                                  timeout=0.5)
+            if msg is None:
+                continue
+            if msg.get_type() == "HOME_POSITION":
+                home = (msg.latitude * 1e-7, msg.longitude * 1e-7)
+            else:
+                glob = (msg.lat * 1e-7, msg.lon * 1e-7)
+    finally:
+        link.close()
+    assert home is not None and glob is not None, f"no HOME_POSITION/GLOBAL_POSITION_INT in {timeout} s"
+    return home, glob
+
+
+def test_a_started_px4_reports_its_home_at_the_world_position_it_was_given(px4_dir, tmp_path):
+    from companion.swarm.procs import ProcessSupervisor
+
+    origin = GeoOrigin()
+    start = (3.0, -4.0)  # world x north, y west
+
+    async def fly() -> tuple[int, tuple, tuple]:
+        sup = ProcessSupervisor(log_dir=tmp_path / "logs", grace_s=10.0)
+        async with sup:
+            build = px4.find_px4_build(px4_dir)
+            [n] = px4.allocate_instances(1, instance_range())
+            [v] = px4.plan_vehicles([0], [start], origin, [n], tmp_path)
+            v.workdir.mkdir(parents=True)
+            binary = px4.link_px4_commands(build, tmp_path / "bin")
+            v.child = await sup.spawn(v.name, px4.px4_argv(binary, build, n),
+                                      env=px4.px4_env(v.home, os.environ), cwd=v.workdir)
+            await v.child.wait_for_line(px4.ready_line, START_TIMEOUT_S, "Ready for takeoff!")
+            home, glob = await asyncio.to_thread(_gcs_position, n, 30.0)
+        return v.child.pid, home, glob
+
+    pid, home, glob = asyncio.run(fly())
+    for lat, lon in (home, glob):
+        x, y = origin.global_to_world(lat, lon)
+        assert abs(x - start[0]) < GPS_NOISE_M and abs(y - start[1]) < GPS_NOISE_M, ((x, y), start)
+    assert _wait_gone([pid]) == []
+
+
+# --------------------------------------------------------------------------------- clean-up
+
+def test_a_refused_agent_config_ends_every_px4_it_started(px4_dir, tmp_path):
+    """The config is refused after the PX4 instances are up (configs are written once the
+    autopilots are ready): exit 2, and every PX4 pid is gone."""
+    require_stack()
+    from companion.errors import ConfigError
+    from companion.swarm.cli import run_swarm
+    from companion.swarm.launcher import SwarmOptions
+    from companion.swarm.procs import ProcessSupervisor
+
+    sup = ProcessSupervisor(grace_s=10.0)
+    with pytest.raises(ConfigError, match="flight.altitude_m"):
+        run_swarm(SwarmOptions(
+            scenario_path=SCENARIOS / "paper-test1-flight.yaml", agents=2, run_dir=tmp_path / "run",
+            px4_dir=px4_dir, px4_instances=instance_range(), startup_timeout_s=START_TIMEOUT_S,
+            config_overrides={1: {"flight": {"altitude_m": -1.0}}}), sup)
+    started = [c for c in sup.children if c.name.startswith("px4-")]
+    assert len(started) == 2, [c.name for c in sup.children]
+    assert all(c.returncode is not None for c in started)
+    assert _wait_gone([c.pid for c in started]) == []
+    logs = sorted((tmp_path / "run" / "logs").glob("px4-*.log"))
+    assert len(logs) == 2 and all(px4.READY_TEXT in p.read_text() for p in logs)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_or_sigterm_to_the_launcher_ends_every_px4_it_started(px4_dir, tmp_path, sig):
+    require_stack()
+    lo, hi = instance_range()
+    proc = subprocess.Popen(
+        [PY, "-m", "companion", "swarm", str(SCENARIOS / "paper-test1-flight.yaml"), "--agents", "2",
+         "--px4", str(px4_dir), "--px4-instances", f"{lo}-{hi}", "--timeout", "120",
+         "--run-dir", str(tmp_path / "run")],
+        cwd=REPO, text=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    pids: list[int] = []
+    lines: list[str] = []
+    try:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while len(pids) < 2 and time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            if not line:
+                break
+            lines.append(line)
+            m = re.search(r"PX4 instance \d+ \(pid (\d+)\)", line)
+            if m:
+                pids.append(int(m.group(1)))
+        assert len(pids) == 2, "".join(lines[-20:])
+        assert all(px4_alive(p) for p in pids)
+        time.sleep(3.0)  # PX4 in the middle of its start-up
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 130, err[-3000:]
+        assert "interrupted; every process it started has been stopped" in err
+        assert _wait_gone(pids) == [], pids
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+
+
+# ------------------------------------------------------------------------------ mixed swarm
+
+def test_a_mixed_swarm_flies_px4_and_the_stub_and_reports_which_flew_what(px4_dir, tmp_path):
+    """One PX4 agent among three: the stub serves the other two, the summary names the PX4
+    agent's instance, pid and log; nothing is left running. Locating is not asked here."""
+    require_stack()
+    from companion.swarm.cli import run_swarm
+    from companion.swarm.launcher import SwarmOptions
+    from companion.swarm.summary import summary_dict
+
+    result = run_swarm(SwarmOptions(
+        scenario_path=SCENARIOS / "paper-test1-flight.yaml", agents=3, px4_agents=1,
+        px4_dir=px4_dir, px4_instances=instance_range(), run_dir=tmp_path / "run", timeout_s=20.0,
+        startup_timeout_s=START_TIMEOUT_S, land_timeout_s=90.0))
+    assert [v["agent"] for v in result.px4] == [3]
+    v = result.px4[0]
+    lo, hi = instance_range()
+    assert lo <= v["instance"] <= hi and v["system_id"] == v["instance"] + 1
+    assert Path(v["log"]).is_file() and px4.READY_TEXT in Path(v["log"]).read_text()
+    assert v["exit_code"] is not None and _wait_gone([v["pid"]]) == []
+    assert result.sitl_exit_code is not None  # the stub ran, for agents 1 and 2
+    status = result.notes.get("sitl_status_at_end")
+    assert status and "error" not in status, status
+    summary = summary_dict(result, result.eps_m)
+    assert summary["swarm"]["px4"][0]["pid"] == v["pid"] and summary["swarm"]["px4_dir"] == str(px4_dir)
+    cfg = (tmp_path / "run" / "drones" / "agent-3.yaml").read_text()
+    assert px4.agent_url(v["instance"]) in cfg and "origin:" in cfg
+    assert "origin:" not in (tmp_path / "run" / "drones" / "agent-1.yaml").read_text()
