@@ -30,14 +30,17 @@ START_TIMEOUT_S = 120.0  # PX4 says "Ready for takeoff!" after ~5 s idle; a load
 GPS_NOISE_M = 1.5        # SIH's GPS: home and position within this of where they were placed
 
 
+_FOLDER = os.environ.get(px4.PX4_DIR_ENV)
+if not _FOLDER:
+    if os.environ.get("CI"):
+        pytest.fail(f"{px4.PX4_DIR_ENV} is not set in CI: the real-PX4 tests must run there",
+                    pytrace=False)
+    pytest.skip(f"{px4.PX4_DIR_ENV} is not set: real-PX4 tests skipped", allow_module_level=True)
+
+
 @pytest.fixture(scope="module")
 def px4_dir() -> Path:
-    folder = os.environ.get(px4.PX4_DIR_ENV)
-    if not folder:
-        if os.environ.get("CI"):
-            pytest.fail(f"{px4.PX4_DIR_ENV} is not set in CI: the real-PX4 tests must run there")
-        pytest.skip(f"{px4.PX4_DIR_ENV} is not set: real-PX4 tests skipped")
-    return px4.find_px4_build(folder).root
+    return px4.find_px4_build(_FOLDER).root  # a bad folder fails every test here, by name
 
 
 def instance_range() -> tuple[int, int]:
