@@ -1,9 +1,13 @@
-"""The virtual-swarm supervisor: one SITL world, N agent processes, one observer; always cleaned up.
+"""The virtual-swarm supervisor: one SITL world and/or PX4 SITL instances, N agent processes,
+one observer; always cleaned up.
 
 Sequence (each step bounded by a timeout, each failure a clear message):
-1. load the scenario (ConfigError -> exit 2), make the run directory, allocate every port;
-2. start the SITL world (`sitl --scenario ... --base-port ... --control-port ...`), read its
-   JSON ready line;
+1. load the scenario (ConfigError -> exit 2), check the PX4 build folder if one is given
+   (before anything starts), make the run directory, allocate every port;
+2. start the SITL world (`sitl --scenario ... --base-port ... --control-port ...`) unless
+   every agent flies PX4, and one PX4 SIH process per PX4 agent (companion/swarm/px4.py:
+   a free instance number, an empty working directory, its home at the agent's start around
+   the swarm origin); wait for the stub's JSON ready line and each PX4's "Ready for takeoff!";
 3. write one drone config per agent (H5's format), validate each with H5's loader;
 4. open the observer session on the mesh, start the agents (`companion run --config ...`),
    each in its own process group;
@@ -12,11 +16,16 @@ Sequence (each step bounded by a timeout, each failure a clear message):
 6. watch: sample the trajectories, redraw the live table, stop when the target is located
    (the simulator's own metrics on the observed track) or at the timeout;
 7. send `land` (re-sent), wait for every agent to land and exit, SIGTERM (an agent lands on
-   SIGTERM) then SIGKILL what is left, agents first, the world last;
+   SIGTERM) then SIGKILL what is left, agents first, the autopilots (stub, PX4) last;
 8. evaluate the observed trajectories with the simulator's metrics and summary.
 
-Steps 4-7 run inside the ProcessSupervisor's context, so an exception, Ctrl-C or SIGTERM
-anywhere still ends every process this launcher started.
+Steps 2-7 run inside try/finally around the ProcessSupervisor, so an exception, Ctrl-C or
+SIGTERM anywhere still ends every process this launcher started, each by its process group.
+
+The stub's vehicles fly in its local frame, which is the world; the stub's global origin is
+PX4's default home, and the PX4 homes are placed around that same origin, so a mixed swarm
+shares one world. Whether agents located or collided is judged, for every vehicle alike, from
+the positions the agents publish on the mesh; the stub's own truth covers its vehicles only.
 """
 
 from __future__ import annotations
@@ -596,7 +605,8 @@ class Launcher:
         for p in ctx.plans:
             st = states.get(p.agent_id)
             views.append(AgentView(
-                agent_id=f"{p.agent_id}{'*' if p.pose_source == 'mocap' else ''}",
+                agent_id=f"{p.agent_id}{'*' if p.pose_source == 'mocap' else ''}"
+                         f"{'^' if p.autopilot == 'px4' else ''}",
                 phase=st.phase if st else "-",
                 modes=st.modes if st else "",
                 distance_m=float(np.linalg.norm(np.asarray(st.position) - target)) if st else None,
