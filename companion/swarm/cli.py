@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.errors import ConfigError
+from companion.geo import PX4_DEFAULT_HOME, GeoOrigin
 from companion.swarm.launcher import (
     COMPENSATED_RATE_HZ, DEFAULT_SCENARIO, PRINTED_LAW_RATE_HZ, LaunchError, Launcher, SwarmOptions, SwarmResult,
 )
@@ -65,6 +66,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="PX4 instance numbers it may take, the free ones lowest first "
                              f"(default ${PX4_INSTANCES_ENV}, else "
                              f"{DEFAULT_INSTANCES[0]}-{DEFAULT_INSTANCES[1]})")
+    parser.add_argument("--origin", default=None, metavar="LAT,LON[,ALT]",
+                        help="the swarm origin, world (0, 0), that PX4 homes are placed around "
+                             "[deg, deg, m AMSL] (default PX4's home "
+                             f"{PX4_DEFAULT_HOME[0]},{PX4_DEFAULT_HOME[1]},{PX4_DEFAULT_HOME[2]}; "
+                             "a swarm with stub agents needs that one)")
 
 
 def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
@@ -102,16 +108,30 @@ def px4_settings(args: argparse.Namespace, env: dict[str, str]) -> tuple[Path | 
     return (Path(folder) if folder else None), instances
 
 
+def parse_origin(text: str | None) -> GeoOrigin:
+    """"LAT,LON[,ALT]" -> GeoOrigin (ValueError naming the flag); None -> PX4's default home."""
+    if text is None:
+        return GeoOrigin()
+    try:
+        values = [float(v) for v in text.split(",")]
+        if len(values) not in (2, 3):
+            raise ValueError("give LAT,LON or LAT,LON,ALT")
+        return GeoOrigin(*values)
+    except ValueError as exc:
+        raise ValueError(f"--origin {text!r}: {exc}") from None
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         px4_dir, instances = px4_settings(args, dict(os.environ))
+        origin = parse_origin(args.origin)
     except ValueError as exc:
         print(f"companion swarm: {exc}", file=sys.stderr)
         return 2
     opts = SwarmOptions(
         scenario_path=args.scenario, agents=args.agents, mocap_agents=args.mocap_agents,
         timeout_s=args.timeout, run_dir=args.run_dir, rate_hz=args.rate,
-        px4_dir=px4_dir, px4_agents=args.px4_agents, px4_instances=instances,
+        px4_dir=px4_dir, px4_agents=args.px4_agents, px4_instances=instances, origin=origin,
     )
     display = LiveDisplay(sys.stderr)
     # Agents land on SIGTERM before they exit: give them the time a landing takes.

@@ -17,7 +17,7 @@ from companion.config import load_drone_config, parse_drone_config
 from companion.errors import ConfigError
 from companion.geo import GeoOrigin
 from companion.swarm import px4
-from companion.swarm.cli import add_arguments, px4_settings
+from companion.swarm.cli import add_arguments, parse_origin, px4_settings
 
 from .conftest import REPO, SCENARIOS
 
@@ -252,4 +252,21 @@ def test_px4_and_mocap_agents_must_fit_the_swarm(tmp_path):
     done = _swarm("--px4", str(build), "--px4-agents", "5", "--mocap-agents", "2",
                   "--run-dir", str(tmp_path / "run"))
     assert done.returncode == 2 and "--px4-agents: 5 PX4 agents and 2 mocap agents" in done.stderr, done
+    assert not (tmp_path / "run" / "logs").exists()
+
+
+def test_the_origin_flag_parses_and_bad_ones_say_why():
+    assert parse_origin(None) == GeoOrigin()
+    assert parse_origin("-33.9,151.2") == GeoOrigin(-33.9, 151.2)
+    assert parse_origin("1,2,3.5") == GeoOrigin(1.0, 2.0, 3.5)
+    for bad, says in (("1", "LAT,LON"), ("x,2", "could not convert"), ("95,0", "lat_deg")):
+        with pytest.raises(ValueError, match=f"--origin .*{says}"):
+            parse_origin(bad)
+
+
+def test_a_mixed_swarm_refuses_an_origin_the_stub_does_not_share(tmp_path):
+    build = fake_build(tmp_path / "b")
+    done = _swarm("--px4", str(build), "--px4-agents", "2", "--origin", "10,20",
+                  "--run-dir", str(tmp_path / "run"))
+    assert done.returncode == 2 and ": origin: a swarm mixing PX4 and the stub needs" in done.stderr, done
     assert not (tmp_path / "run" / "logs").exists()
