@@ -270,3 +270,10 @@ def test_a_mixed_swarm_refuses_an_origin_the_stub_does_not_share(tmp_path):
                   "--run-dir", str(tmp_path / "run"))
     assert done.returncode == 2 and ": origin: a swarm mixing PX4 and the stub needs" in done.stderr, done
     assert not (tmp_path / "run" / "logs").exists()
+
+
+def test_readiness_is_read_from_px4s_console_and_a_lost_instance_number_is_an_error():
+    assert px4.ready_line("INFO  [commander] \x1b[32mReady for takeoff!\x1b[0m")
+    assert not px4.ready_line("INFO  [init] SIH simulator")
+    with pytest.raises(px4.Px4StartError, match="another PX4 took the instance number first"):
+        px4.ready_line("INFO  [px4] PX4 server already running for instance 21")
