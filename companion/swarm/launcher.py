@@ -45,8 +45,8 @@ from typing import Any
 import numpy as np
 
 from companion.errors import ConfigError
-from companion.scenario import Scenario, load_scenario
 from companion.geo import GeoOrigin
+from companion.scenario import Scenario, load_scenario
 from companion.swarm.configs import (
     AgentPlan, AutopilotLink, resize_scenario, validate_drone_config, write_drone_configs,
 )
@@ -55,7 +55,7 @@ from companion.swarm.ports import SwarmPorts, allocate_swarm_ports
 from companion.swarm.procs import Child, ChildExited, ProcessSupervisor, parse_ready_line
 from companion.swarm.px4 import (
     DEFAULT_INSTANCES, Px4Build, Px4StartError, Px4Vehicle, allocate_instances, find_px4_build,
-    link_px4_commands, plan_vehicles, px4_argv, px4_env, ready_line,
+    fresh_dir, link_px4_commands, plan_vehicles, px4_argv, px4_env, ready_line,
 )
 from companion.swarm.summary import any_collision, eps_for_scenario, evaluate_members
 from companion.swarm.table import AgentView, LiveDisplay, SwarmView
@@ -303,7 +303,7 @@ class Launcher:
                     tier=0)
                 res.logs["sitl"] = run_dir / "logs" / "sitl.log"
             if build is not None:
-                px4 = await self._start_px4(build, scenario, px4_indices, run_dir)
+                await self._start_px4(build, scenario, px4_indices, run_dir, px4)
             ready = await self._wait_autopilots(sitl, px4, ports, n) if with_stub or px4 else {}
             natnet = natnet_from_ready(ready, n) if with_stub else None
             if opts.mocap_agents and natnet is None:
@@ -397,10 +397,12 @@ class Launcher:
         return build, list(range(count - k, count))
 
     async def _start_px4(self, build: Px4Build, scenario: Scenario, indices: list[int],
-                         run_dir: Path) -> dict[int, Px4Vehicle]:
-        """One PX4 SIH process per index, each homed at its agent's start in the world."""
+                         run_dir: Path, out: dict[int, Px4Vehicle]) -> None:
+        """One PX4 SIH process per index, each homed at its agent's start in the world; each
+        enters `out` (by agent index) as soon as it runs, so the summary names it whatever
+        happens next."""
         if not indices:
-            return {}
+            return
         try:
             instances = allocate_instances(len(indices), self.opts.px4_instances)
         except Px4StartError as exc:
@@ -408,17 +410,14 @@ class Launcher:
         starts = [tuple(map(float, scenario.start_positions()[i])) for i in indices]
         vehicles = plan_vehicles(indices, starts, self.opts.origin, instances, run_dir)
         binary = link_px4_commands(build, run_dir / "px4" / "bin")
-        out: dict[int, Px4Vehicle] = {}
         for v in vehicles:
-            v.workdir.mkdir(parents=True, exist_ok=False)  # a fresh instance: no old parameters
+            fresh_dir(v.workdir)  # a fresh instance: no parameters or dataman of an earlier run
             v.child = await self.sup.spawn(v.name, px4_argv(binary, build, v.instance),
                                            env=px4_env(v.home, os.environ), cwd=v.workdir, tier=0)
             out[v.index] = v
             self.result.logs[v.name] = run_dir / "logs" / f"{v.name}.log"
             self.say(f"[swarm] agent {v.agent_id}: PX4 instance {v.instance} (pid {v.child.pid}), "
                      f"home {v.home[0]:.7f}, {v.home[1]:.7f}")
-        self.result.px4 = [v.summary() for v in vehicles]
-        return out
 
     async def _wait_autopilots(self, sitl: Child | None, px4: dict[int, Px4Vehicle],
                                ports: SwarmPorts, n: int) -> dict[str, Any]:

@@ -27,6 +27,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import os
+import shutil
 import socket
 import struct
 from collections.abc import Iterable, Mapping
@@ -265,10 +266,19 @@ def plan_vehicles(indices: list[int], starts: list[tuple[float, float]], origin:
     return out
 
 
+def fresh_dir(path: Path) -> None:
+    """`path` as a new, empty folder (a run directory given again holds the last run's)."""
+    if path.is_symlink() or path.is_file():
+        path.unlink()
+    elif path.exists():
+        shutil.rmtree(path)
+    path.mkdir(parents=True)
+
+
 def link_px4_commands(build: Px4Build, dest: Path) -> Path:
     """`dest/px4` -> the build's binary and one `px4-<module>` -> px4 link per module command
     (the layout PX4's build installs); returns the binary's path to start PX4 as."""
-    dest.mkdir(parents=True, exist_ok=True)
+    fresh_dir(dest)
     binary = dest / "px4"
     binary.symlink_to(build.binary)
     for name in build.command_names():

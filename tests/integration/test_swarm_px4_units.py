@@ -277,3 +277,15 @@ def test_readiness_is_read_from_px4s_console_and_a_lost_instance_number_is_an_er
     assert not px4.ready_line("INFO  [init] SIH simulator")
     with pytest.raises(px4.Px4StartError, match="another PX4 took the instance number first"):
         px4.ready_line("INFO  [px4] PX4 server already running for instance 21")
+
+
+def test_a_run_directory_given_again_gets_fresh_links_and_working_folders(tmp_path):
+    build = px4.find_px4_build(fake_build(tmp_path / "b"))
+    px4.link_px4_commands(build, tmp_path / "run" / "bin")
+    binary = px4.link_px4_commands(build, tmp_path / "run" / "bin")  # again: no FileExistsError
+    assert binary.resolve() == build.binary
+    work = tmp_path / "run" / "instance-21"
+    px4.fresh_dir(work)
+    (work / "parameters.bson").write_text("old")
+    px4.fresh_dir(work)
+    assert work.is_dir() and not any(work.iterdir())
