@@ -178,13 +178,16 @@ def test_ctrl_c_or_sigterm_to_the_launcher_ends_every_px4_it_started(px4_dir, tm
         time.sleep(3.0)  # PX4 in the middle of its start-up
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)
-        assert proc.returncode == 130, err[-3000:]
+        assert proc.returncode == 130, "".join(lines) + err[-3000:]
         assert "interrupted; every process it started has been stopped" in err
         assert _wait_gone(pids) == [], pids
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=10)
+        for pid in pids:  # the test owns what the launcher it started left behind
+            if px4_alive(pid):
+                os.killpg(pid, signal.SIGKILL)
 
 
 # ------------------------------------------------------------------------------ mixed swarm
