@@ -413,7 +413,8 @@ class Launcher:
         for v in vehicles:
             fresh_dir(v.workdir)  # a fresh instance: no parameters or dataman of an earlier run
             v.child = await self.sup.spawn(v.name, px4_argv(binary, build, v.instance),
-                                           env=px4_env(v.home, os.environ), cwd=v.workdir, tier=0)
+                                           env=px4_env(v.home, os.environ), cwd=v.workdir, tier=0,
+                                           end_with_launcher=True)
             out[v.index] = v
             self.result.logs[v.name] = run_dir / "logs" / f"{v.name}.log"
             self.say(f"[swarm] agent {v.agent_id}: PX4 instance {v.instance} (pid {v.child.pid}), "

@@ -23,6 +23,19 @@ from typing import Any, TextIO
 
 LineHandler = Callable[[str], None]
 
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _end_with_parent() -> None:
+    """In the child before exec: the kernel sends it SIGTERM if the launcher dies, even by
+    SIGKILL, when no cleanup of ours can run (Linux; elsewhere nothing happens)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
 _STREAM_LIMIT = 1 << 20  # a JSON ready line with many vehicles can be long
 
 
@@ -162,7 +175,10 @@ class ProcessSupervisor:
         cwd: Path | str | None = None,
         on_line: LineHandler | None = None,
         tier: int = 0,
+        end_with_launcher: bool = False,
     ) -> Child:
+        """Start `argv` in its own session. `end_with_launcher`: the kernel also ends it if
+        this process dies without cleaning up (for children that serve nobody else)."""
         argv = tuple(str(a) for a in argv)
         log = None
         log_path = None
@@ -181,6 +197,7 @@ class ProcessSupervisor:
                 env=full_env,
                 cwd=None if cwd is None else str(cwd),
                 start_new_session=True,  # own process group: we signal the group
+                preexec_fn=_end_with_parent if end_with_launcher else None,
                 limit=_STREAM_LIMIT,
             )
         except BaseException:

@@ -152,8 +152,10 @@ def test_a_refused_agent_config_ends_every_px4_it_started(px4_dir, tmp_path):
     assert len(logs) == 2 and all(px4.READY_TEXT in p.read_text() for p in logs)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_ctrl_c_or_sigterm_to_the_launcher_ends_every_px4_it_started(px4_dir, tmp_path, sig):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+def test_ctrl_c_sigterm_or_sigkill_to_the_launcher_ends_every_px4_it_started(px4_dir, tmp_path, sig):
+    """Ctrl-C and SIGTERM: the launcher ends them. SIGKILL: nothing of the launcher runs any
+    more, the kernel ends them (each PX4 is started to die with its launcher)."""
     require_stack()
     lo, hi = instance_range()
     proc = subprocess.Popen(
@@ -178,8 +180,11 @@ def test_ctrl_c_or_sigterm_to_the_launcher_ends_every_px4_it_started(px4_dir, tm
         time.sleep(3.0)  # PX4 in the middle of its start-up
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)
-        assert proc.returncode == 130, "".join(lines) + err[-3000:]
-        assert "interrupted; every process it started has been stopped" in err
+        if sig == signal.SIGKILL:
+            assert proc.returncode == -signal.SIGKILL
+        else:
+            assert proc.returncode == 130, "".join(lines) + err[-3000:]
+            assert "interrupted; every process it started has been stopped" in err
         assert _wait_gone(pids) == [], pids
     finally:
         if proc.poll() is None:
