@@ -3,10 +3,10 @@
 PX4 turns latitude/longitude into local north/east with an azimuthal equidistant projection
 around a reference point (its `lib/geo` MapProjection, Earth radius 6371 km). A swarm shares
 one such reference, the *swarm origin*: the world frame's (0, 0), with world x = north and
-world y = west (companion/frames.py: N = x, E = -y), in metres from it. Placing a vehicle's home at a world position is PX4's `reproject` of that
-offset; reading a global position back into the world is its `project`. Using PX4's own pair
-(not a flat-earth shortcut) keeps the two directions exact inverses of what the autopilot
-computes, at any distance from the origin.
+world y = west (companion/frames.py: N = x, E = -y), in metres from it. Placing a vehicle's
+home at a world position is PX4's `reproject` of that offset; reading a global position back
+into the world is its `project`. Using PX4's own pair (not a flat-earth shortcut) keeps the
+two directions exact inverses of what the autopilot computes, at any distance from the origin.
 """
 
 from __future__ import annotations
@@ -71,6 +71,7 @@ class GeoOrigin:
                             + math.cos(lat0) * math.cos(lat) * cos_d_lon))
         c = math.acos(arg)
         k = c / math.sin(c) if c != 0.0 else 1.0
-        north = k * (math.cos(lat0) * math.sin(lat) - math.sin(lat0) * math.cos(lat) * cos_d_lon) * EARTH_RADIUS_M
+        north = (k * (math.cos(lat0) * math.sin(lat) - math.sin(lat0) * math.cos(lat) * cos_d_lon)
+                 * EARTH_RADIUS_M)
         east = k * math.cos(lat) * math.sin(lon - lon0) * EARTH_RADIUS_M
         return north, east

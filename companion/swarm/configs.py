@@ -6,9 +6,9 @@ ConfigError naming the generated file rather than as an agent that never takes o
 
 Identity: agent i (0-based) has agent id i + 1, formation slot i, flies SITL vehicle i
 (MAVLink system id i + 1, UDP port mavlink_base + i), or the PX4 instance the launcher gave it
-(its own link, system id and the swarm origin that places PX4's frame in the world). Mesh: agent i listens on its own
-port and connects to the listen ports of agents 0..i-1; the launcher's observer connects to
-every agent, so the graph is complete without scouting.
+(its own link, system id and the swarm origin that places PX4's frame in the world).
+Mesh: agent i listens on its own port and connects to the listen ports of agents 0..i-1; the
+launcher's observer connects to every agent, so the graph is complete without scouting.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from companion.config import load_drone_config, parse_drone_config
+from companion.config import parse_drone_config
 from companion.errors import ConfigError
 from companion.geo import GeoOrigin
 from companion.swarm import px4
