@@ -91,6 +91,7 @@ def default_rate_hz(scenario: Scenario) -> float:
     """The virtual swarm's control rate for the law this scenario flies [Hz]."""
     return COMPENSATED_RATE_HZ if scenario.compensation.enabled else PRINTED_LAW_RATE_HZ
 
+PX4_RENUMBER_ATTEMPTS = 3  # new instance numbers tried when another PX4 takes ours first
 SAMPLE_PERIOD_S = 0.1   # trajectory sampling [s] (agents publish at 20 Hz)
 VIEW_PERIOD_S = 0.5     # live table refresh [s]
 JUDGE_PERIOD_S = 0.5    # how often "located?" is evaluated [s]
@@ -263,6 +264,7 @@ class Launcher:
         self.display = display
         self.observer_factory = observer_factory
         self.result = SwarmResult(exit_code=1, scenario=None, run_dir=None)
+        self._px4_launch: tuple[Px4Build, Path] | None = None  # build folder, binary to start
 
     def say(self, text: str) -> None:
         if self.display is not None:
@@ -410,15 +412,36 @@ class Launcher:
         starts = [tuple(map(float, scenario.start_positions()[i])) for i in indices]
         vehicles = plan_vehicles(indices, starts, self.opts.origin, instances, run_dir)
         binary = link_px4_commands(build, run_dir / "px4" / "bin")
+        self._px4_launch = (build, binary)
         for v in vehicles:
-            fresh_dir(v.workdir)  # a fresh instance: no parameters or dataman of an earlier run
-            v.child = await self.sup.spawn(v.name, px4_argv(binary, build, v.instance),
-                                           env=px4_env(v.home, os.environ), cwd=v.workdir, tier=0,
-                                           end_with_launcher=True)
+            await self._spawn_px4(v)
             out[v.index] = v
-            self.result.logs[v.name] = run_dir / "logs" / f"{v.name}.log"
-            self.say(f"[swarm] agent {v.agent_id}: PX4 instance {v.instance} (pid {v.child.pid}), "
-                     f"home {v.home[0]:.7f}, {v.home[1]:.7f}")
+
+    async def _spawn_px4(self, v: Px4Vehicle) -> None:
+        assert self._px4_launch is not None
+        build, binary = self._px4_launch
+        fresh_dir(v.workdir)  # a fresh instance: no parameters or dataman of an earlier run
+        v.child = await self.sup.spawn(v.name, px4_argv(binary, build, v.instance),
+                                       env=px4_env(v.home, os.environ), cwd=v.workdir, tier=0,
+                                       end_with_launcher=True)
+        assert self.sup.log_dir is not None
+        self.result.logs[v.name] = self.sup.log_dir / f"{v.name}.log"
+        self.say(f"[swarm] agent {v.agent_id}: PX4 instance {v.instance} (pid {v.child.pid}), "
+                 f"home {v.home[0]:.7f}, {v.home[1]:.7f}")
+
+    async def _renumber_px4(self, v: Px4Vehicle, taken: set[int]) -> None:
+        """Start `v` again on another free instance number: another PX4 started on its number
+        between our check and our start (two launchers at once)."""
+        try:
+            [n] = allocate_instances(1, self.opts.px4_instances, exclude=taken)
+        except Px4StartError as exc:
+            raise LaunchError(f"agent {v.agent_id}: lost PX4 instance {v.instance} to another "
+                              f"PX4 and {exc}") from None
+        self.say(f"[swarm] agent {v.agent_id}: PX4 instance {v.instance} was taken by another "
+                 f"PX4 starting at the same time: instance {n}")
+        v.instance = n
+        v.workdir = v.workdir.with_name(f"instance-{n}")
+        await self._spawn_px4(v)
 
     async def _wait_autopilots(self, sitl: Child | None, px4: dict[int, Px4Vehicle],
                                ports: SwarmPorts, n: int) -> dict[str, Any]:
@@ -440,12 +463,21 @@ class Launcher:
             return ready
 
         async def one_px4(v: Px4Vehicle) -> None:
-            assert v.child is not None
-            try:
-                await v.child.wait_for_line(ready_line, timeout, f"'Ready for takeoff!'")
-            except (ChildExited, TimeoutError, Px4StartError) as exc:
-                raise LaunchError(f"PX4 instance {v.instance} for agent {v.agent_id} did not "
-                                  f"start: {exc} (log {v.child.log_path})") from None
+            taken = {x.instance for x in px4.values()}
+            for attempt in range(PX4_RENUMBER_ATTEMPTS + 1):
+                assert v.child is not None
+                try:
+                    await v.child.wait_for_line(ready_line, timeout, "'Ready for takeoff!'")
+                    return
+                except Px4StartError as exc:
+                    if attempt == PX4_RENUMBER_ATTEMPTS:
+                        raise LaunchError(f"agent {v.agent_id}: {exc}") from None
+                except (ChildExited, TimeoutError) as exc:
+                    raise LaunchError(f"PX4 instance {v.instance} for agent {v.agent_id} did not "
+                                      f"start: {exc} (log {v.child.log_path})") from None
+                await v.child.wait(timeout=10.0)  # it exits by itself; its log is complete
+                taken.add(v.instance)
+                await self._renumber_px4(v, taken | {x.instance for x in px4.values()})
 
         waits = [asyncio.ensure_future(stub())] if sitl is not None else []
         waits += [asyncio.ensure_future(one_px4(v)) for v in px4.values()]

@@ -223,3 +223,62 @@ def test_a_mixed_swarm_flies_px4_and_the_stub_and_reports_which_flew_what(px4_di
     cfg = (tmp_path / "run" / "drones" / "agent-3.yaml").read_text()
     assert px4.agent_url(v["instance"]) in cfg and "origin:" in cfg
     assert "origin:" not in (tmp_path / "run" / "drones" / "agent-1.yaml").read_text()
+
+
+def test_an_instance_number_another_px4_takes_first_is_replaced_by_a_free_one(px4_dir, tmp_path,
+                                                                               monkeypatch):
+    """Two launchers checking at the same moment can both find N free; the one whose PX4
+    starts second gets "PX4 server already running" and must start on another number. Here
+    another PX4 holds N and the check is made to miss it."""
+    require_stack()
+    import companion.swarm.launcher as launcher_mod
+    from companion.errors import ConfigError
+    from companion.swarm.cli import run_swarm
+    from companion.swarm.launcher import SwarmOptions
+    from companion.swarm.procs import ProcessSupervisor
+
+    build = px4.find_px4_build(px4_dir)
+    [n0] = px4.allocate_instances(1, instance_range())
+    work = tmp_path / "squatter"
+    work.mkdir()
+    binary = px4.link_px4_commands(build, tmp_path / "squatter-bin")
+    with open(tmp_path / "squatter.log", "w") as log:
+        squatter = subprocess.Popen(px4.px4_argv(binary, build, n0), cwd=work, stdout=log,
+                                    stderr=subprocess.STDOUT, start_new_session=True,
+                                    env=px4.px4_env(GeoOrigin().world_to_global(0, 0) + (489.4,),
+                                                    os.environ))
+    try:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not px4.lock_held(n0) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert px4.lock_held(n0)
+        real = launcher_mod.allocate_instances
+        calls: list[int] = []
+
+        def stale_check(count, instances, **kw):
+            calls.append(count)
+            return [n0] if len(calls) == 1 else real(count, instances, **kw)
+
+        monkeypatch.setattr(launcher_mod, "allocate_instances", stale_check)
+        sup = ProcessSupervisor(grace_s=10.0)
+        with pytest.raises(ConfigError, match="flight.altitude_m"):  # stop once PX4 is ready
+            run_swarm(SwarmOptions(
+                scenario_path=SCENARIOS / "paper-test1-flight.yaml", agents=1,
+                run_dir=tmp_path / "run", px4_dir=px4_dir, px4_instances=instance_range(),
+                startup_timeout_s=START_TIMEOUT_S,
+                config_overrides={0: {"flight": {"altitude_m": -1.0}}}), sup)
+        started = [c for c in sup.children if c.name.startswith("px4-")]
+        assert [c.name for c in started][0] == f"px4-{n0}" and len(started) == 2, started
+        lost, replacement = started
+        assert px4.ALREADY_RUNNING_TEXT in Path(lost.log_path).read_text()
+        assert px4.READY_TEXT in Path(replacement.log_path).read_text()
+        assert replacement.name != lost.name
+        assert _wait_gone([c.pid for c in started]) == []
+        assert squatter.poll() is None  # not ours to end from the launcher
+    finally:
+        os.killpg(squatter.pid, signal.SIGTERM)
+        try:
+            squatter.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(squatter.pid, signal.SIGKILL)
+            squatter.wait(timeout=10)
