@@ -22,7 +22,7 @@ Example (a virtual drone against the SITL stub)::
 ``pose.origin`` is the swarm's world origin as a latitude and longitude, the same for every
 member. With ``pose.source: autopilot`` it is required: each vehicle's local NED has its own
 origin (where its EKF started), and the agent places it in the world by that origin's offset
-from this one (companion.flight.origin); a local NED is never taken to be the world as it
+from this one (companion.geo); a local NED is never taken to be the world as it
 stands. The SITL stub's world origin is its georeference (sitl.telemetry.GeoRef). With
 ``pose.source: mocap`` the mocap frame is the world, and ``pose.origin`` is checked but unused.
 """
@@ -41,7 +41,7 @@ from typing import Any, Literal
 import yaml
 
 from companion.errors import ConfigError
-from companion.flight.origin import LatLon
+from companion.geo import LatLon
 from companion.limits import LIMITS, YamlTooBig, load_yaml, read_text, short
 
 # every duration a config gives (failsafe, start, mission) is at most this [s]

@@ -5,8 +5,8 @@
 - :mod:`companion.flight.gate`: :class:`SetpointGate`, the locked door all setpoints pass.
 - :mod:`companion.flight.setpoint`: what one setpoint says (horizontal velocity at the altitude
   target) and home's local height.
-- :mod:`companion.flight.origin`: the vehicle's EKF origin placed in the swarm's world frame
-  (PX4's azimuthal equidistant projection).
+The world frame the edge reports in comes from the vehicle's EKF origin placed in the swarm's
+world frame by :mod:`companion.geo` (PX4's azimuthal equidistant projection).
 """
 
 from companion.flight.gate import NonFiniteVelocity, SetpointGate

@@ -24,7 +24,7 @@ each one is horizontal velocity plus a z position target,
 so PX4 holds the altitude rather than following its height estimate's wander at vz = 0. The
 watchdog's zero goes through the same composition, so a stop also holds the altitude.
 
-World frame (companion.flight.origin): with a world origin configured, the vehicle's EKF origin
+World frame (companion.geo): with a world origin configured, the vehicle's EKF origin
 (GPS_GLOBAL_ORIGIN) is read once after connecting, and every local position is shifted by where
 that origin sits in the world; no position is handed on before that offset is known.
 

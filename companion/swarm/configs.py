@@ -5,9 +5,10 @@ that module's own loader before any process starts, so that a launcher bug shows
 ConfigError naming the generated file rather than as an agent that never takes off.
 
 Identity: agent i (0-based) has agent id i + 1, formation slot i, flies SITL vehicle i
-(MAVLink system id i + 1, UDP port mavlink_base + i). Mesh: agent i listens on its own
-port and connects to the listen ports of agents 0..i-1; the launcher's observer connects to
-every agent, so the graph is complete without scouting.
+(MAVLink system id i + 1, UDP port mavlink_base + i), or the PX4 instance the launcher gave it
+(its own link, system id and the swarm origin that places PX4's frame in the world).
+Mesh: agent i listens on its own port and connects to the listen ports of agents 0..i-1; the
+launcher's observer connects to every agent, so the graph is complete without scouting.
 """
 
 from __future__ import annotations
@@ -22,13 +23,21 @@ import yaml
 
 from companion.config import DroneConfig, check_against_scenario, load_drone_config
 from companion.errors import ConfigError
-from companion.flight.origin import LatLon
+from companion.geo import LatLon
 from companion.limits import load_yaml, read_text
 from companion.scenario import Scenario, load_scenario
 from companion.swarm.ports import LOOPBACK, SwarmPorts
 
 # Formations whose offsets are defined for any number of agents (so --agents may resize).
 _RESIZABLE = ("circle", "rotating_circle")
+
+
+@dataclass(frozen=True)
+class AutopilotLink:
+    """An agent's autopilot when it is not the stub's vehicle: a real PX4 instance."""
+
+    url: str
+    system_id: int
 
 
 @dataclass(frozen=True)
@@ -39,7 +48,8 @@ class AgentPlan:
     agent_id: int
     name: str
     pose_source: str  # "autopilot" | "mocap"
-    mavlink_port: int
+    autopilot: str    # "stub" | "px4"
+    autopilot_url: str
     zenoh_endpoint: str
     altitude_m: float
     config_path: Path
@@ -114,16 +124,18 @@ def drone_config_dict(
     barrier_timeout_s: float,
     failsafe: dict[str, Any] | None = None,
     world_origin: LatLon = STUB_WORLD_ORIGIN,
+    link: AutopilotLink | None = None,
 ) -> dict[str, Any]:
     """The YAML mapping of one generated drone config (H5's format). ``world_origin`` is the
-    swarm's (pose.origin), the stub's georeference unless the vehicles are elsewhere."""
+    swarm's (pose.origin), the stub's georeference unless the vehicles are elsewhere; `link`
+    flies a PX4 instance instead of the stub's vehicle."""
     agent_id = index + 1
     cfg: dict[str, Any] = {
         "agent": {"id": agent_id, "name": f"V{agent_id}", "slot": index},
         "swarm": {"name": swarm_name, "members": list(range(1, count + 1))},
         "scenario": str(scenario_path),
-        "autopilot": {"url": f"udpin://{LOOPBACK}:{ports.mavlink_base + index}",
-                      "system_id": agent_id},
+        "autopilot": ({"url": f"udpin://{LOOPBACK}:{ports.mavlink_base + index}", "system_id": agent_id}
+                      if link is None else {"url": link.url, "system_id": link.system_id}),
         "pose": {"source": pose_source,
                  "origin": {"lat_deg": world_origin.lat_deg, "lon_deg": world_origin.lon_deg}},
         "mesh": {
@@ -171,9 +183,11 @@ def write_drone_configs(
     failsafe: dict[str, Any] | None = None,
     overrides: dict[int, dict[str, Any]] | None = None,
     world_origin: LatLon = STUB_WORLD_ORIGIN,
+    links: dict[int, AutopilotLink] | None = None,
 ) -> list[AgentPlan]:
     """Write and validate one drone config per agent; the first `mocap_agents` take their
-    pose from the virtual OptiTrack, the rest from autopilot telemetry.
+    pose from the virtual OptiTrack, the rest from autopilot telemetry. `links` maps an
+    agent index to the PX4 instance it flies (the others fly the stub's vehicle).
 
     `overrides` maps an agent index to a dict merged (one level deep per section) into its
     config: how tests make one drone's config bad on purpose.
@@ -187,12 +201,16 @@ def write_drone_configs(
     plans = []
     for i in range(count):
         source = "mocap" if i < mocap_agents else "autopilot"
+        link = (links or {}).get(i)
+        if link is not None and source == "mocap":
+            raise ValueError(f"agent {i + 1} cannot fly PX4 and take its pose from the stub's OptiTrack")
         records = run_dir / "records" / f"agent-{i + 1}"
         data = drone_config_dict(
             index=i, count=count, swarm_name=swarm_name, scenario_path=scenario_path,
             ports=ports, pose_source=source, natnet=natnet, altitude_m=default_altitude(i),
             records_dir=records, mission_timeout_s=mission_timeout_s, rate_hz=rate_hz,
             barrier_timeout_s=barrier_timeout_s, failsafe=failsafe, world_origin=world_origin,
+            link=link,
         )
         for section, value in (overrides or {}).get(i, {}).items():
             if isinstance(value, dict) and isinstance(data.get(section), dict):
@@ -206,7 +224,8 @@ def write_drone_configs(
         )
         plans.append(AgentPlan(
             index=i, agent_id=i + 1, name=f"V{i + 1}", pose_source=source,
-            mavlink_port=ports.mavlink_base + i, zenoh_endpoint=ports.zenoh_endpoint(i),
+            autopilot="stub" if link is None else "px4", autopilot_url=data["autopilot"]["url"],
+            zenoh_endpoint=ports.zenoh_endpoint(i),
             altitude_m=default_altitude(i), config_path=path, records_dir=records,
         ))
     return plans

@@ -9,7 +9,7 @@ import pytest
 
 from companion.config import load_drone_config
 from companion.errors import ConfigError
-from companion.flight.origin import LatLon
+from companion.geo import LatLon
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "configs" / "scenarios" / "paper-test1.yaml"

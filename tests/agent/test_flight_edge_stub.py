@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from companion.flight.mavsdk_link import MavsdkFlight
-from companion.flight.origin import LatLon, reproject
+from companion.geo import LatLon, reproject
 from tests.sitl.sitl_procs import free_udp_block, run_sitl
 
 pytestmark = pytest.mark.slow

@@ -1,11 +1,11 @@
-"""companion.flight.origin: PX4's azimuthal equidistant projection, and the world offset."""
+"""companion.geo: PX4's azimuthal equidistant projection, and the world offset."""
 
 import math
 
 import numpy as np
 import pytest
 
-from companion.flight.origin import EARTH_RADIUS_M, LatLon, project, reproject, world_offset, world_to_latlon
+from companion.geo import EARTH_RADIUS_M, LatLon, project, reproject, world_offset, world_to_latlon
 
 ZURICH = LatLon(47.397742, 8.545594)   # PX4 SITL's default home, the stub's georeference
 
