@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion import frames
-from companion.flight import origin as world_origin_
+from companion import geo
 from companion.flight.gate import NonFiniteVelocity, SetpointGate
 from companion.flight.setpoint import HomeDown, altitude_target_down, compose
 
@@ -122,7 +122,7 @@ class MavsdkFlight:
     """
 
     def __init__(self, url: str, system_id: int, *, rate_hz: float = 20.0,
-                 world_origin: world_origin_.LatLon | None = None) -> None:
+                 world_origin: geo.LatLon | None = None) -> None:
         """``world_origin``: the swarm's world origin; the vehicle's EKF origin is located
         against it at connect. None: the local NED *is* the world (a mocap pose source whose
         frame PX4 fuses as vision)."""
@@ -139,7 +139,7 @@ class MavsdkFlight:
         self._tasks: list[asyncio.Task] = []
         self.gate = SetpointGate(self._send_ned)
         self.world_origin = world_origin
-        self.ekf_origin: world_origin_.LatLon | None = None
+        self.ekf_origin: geo.LatLon | None = None
         self.world_offset: np.ndarray | None = None if world_origin is not None else np.zeros(3)
         self.altitude_m: float | None = None      # flight altitude above home [m] (set by takeoff)
         self.down_target_m: float | None = None   # the altitude target in local NED down [m]
@@ -205,7 +205,7 @@ class MavsdkFlight:
             try:
                 o = await asyncio.wait_for(self._telemetry_plugin.get_gps_global_origin(),
                                            ORIGIN_REQUEST_TIMEOUT_S)
-                ekf = world_origin_.LatLon(float(o.latitude_deg), float(o.longitude_deg))
+                ekf = geo.LatLon(float(o.latitude_deg), float(o.longitude_deg))
                 break
             except (Exception, asyncio.TimeoutError) as e:
                 problem = repr(e)
@@ -214,7 +214,7 @@ class MavsdkFlight:
                                   "the world position cannot be told without it")
             await asyncio.sleep(0.5)
         self.ekf_origin = ekf
-        self.world_offset = world_origin_.world_offset(self.world_origin, ekf)
+        self.world_offset = geo.world_offset(self.world_origin, ekf)
         log.info("EKF origin %.7f, %.7f deg: local NED origin at world (%.3f, %.3f) m",
                  ekf.lat_deg, ekf.lon_deg, self.world_offset[0], self.world_offset[1])
 
