@@ -679,7 +679,7 @@ class Agent:
 
     def _offboard_step(self, view: TickView) -> TickResult:
         """One offboard tick: failsafes, then the law and the setpoint, then the record row."""
-        self._check_stall()
+        self._check_stall(view.now)
         decision = self._supervise(view)
         result = self._act(view, decision)
         self.last_command_v = result.v_cmd
@@ -687,8 +687,9 @@ class Agent:
             self.recorder.record(self._record_row(view, result))
         return result
 
-    def _check_stall(self) -> None:
-        """After the watchdog caught a stalled loop: resume after a short stall, land after a long one."""
+    def _check_stall(self, now: float) -> None:
+        """After the watchdog caught a stalled loop: resume after a short stall, land after a long
+        one. ``now``: this tick's time [s, monotonic]."""
         f = self.flight
         if self.watchdog.detector.escalated:
             # The watchdog landed the vehicle from its thread while we were stuck: that LAND is ours.
@@ -702,9 +703,11 @@ class Agent:
             # is the machine's lateness, not a loop that cannot be trusted.
             stall = min(self.stats.last_dt_s, self.watchdog.stall_awake_s)
             # the watchdog's zero went out during the stall: the law predicts from it
-            self.controller.record_command(self._mission_time(time.monotonic()) - self.stats.last_dt_s
-                                           + self.cfg.failsafe.watchdog_periods * self.cfg.period_s,
-                                           np.zeros(2))
+            # (when it went out is only known to within a check of the watchdog: never after this
+            # tick, whose own command is recorded at its time)
+            zero_at = (now - self.stats.last_dt_s
+                       + self.cfg.failsafe.watchdog_periods * self.cfg.period_s)
+            self.controller.record_command(self._mission_time(min(zero_at, now)), np.zeros(2))
             if stall < self.cfg.failsafe.stall_resume_s:
                 self.say(f"control loop stalled {stall:.2f} s (watchdog sent zero velocity): resuming",
                          logging.WARNING)
