@@ -1,69 +1,32 @@
-"""One real PX4 SITL instance (SIH quadrotor) for a test: lock-probed instance number, own
-working directory, own process group, ended by its id.
+"""One real PX4 SITL instance (SIH quadrotor) for a test: a free instance number, its own
+working directory, its own process group, ended by its id.
 
-The PX4 folder is the user's build (``build/px4_sitl_default`` layout: ``bin/px4`` and
-``etc/``), named by COMPANION_PX4_DIR. Instance N has MAVLink system id N + 1. Its API link
-listens on UDP 14580 + N; it sends to 14540 + N only for N <= 9 (PX4's px4-rc.mavlink sends
-every instance above 9 to 14549), so a client talks to it as ``udpout://127.0.0.1:14580+N``:
-PX4 answers whoever spoke to it first. Its GCS link listens on 18570 + N.
+Everything PX4-specific (the build's layout, which instance numbers are free, the ports of
+instance N, the command links a flattened copy lacks, the environment that places its home) is
+the launcher's, ``companion.swarm.px4``: the tests start PX4 exactly as ``companion swarm --px4``
+does, only one vehicle at a time.
 """
 
 from __future__ import annotations
 
-import errno
-import fcntl
 import os
 import signal
 import subprocess
+import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-PX4_LOCK_DIR = Path("/tmp")        # PX4 posix main.cpp: LOCK_FILE_PATH "/tmp/px4_lock" + "-N"
-SIH_HOME = (47.397742, 8.545594)   # SIH_LOC_LAT0 / SIH_LOC_LON0 defaults: where every instance starts
+from companion.geo import PX4_DEFAULT_HOME
+from companion.swarm import px4 as px4_launch
+
+SIH_HOME = PX4_DEFAULT_HOME[:2]   # where every instance starts unless its home is placed
+OFFBOARD_MAIN_MODE = 6            # PX4 px4_custom_mode.h
 
 
-def instance_is_free(n: int, lock_dir: Path = PX4_LOCK_DIR) -> bool:
-    """Whether no PX4 holds instance ``n``: probe its lock file as PX4 takes it (flock
-    LOCK_EX | LOCK_NB), and let go at once so that PX4 can take it."""
-    path = lock_dir / f"px4_lock-{n}"
-    try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
-    except OSError:
-        return False
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError as e:
-        if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
-            return False
-        raise
-    finally:
-        os.close(fd)          # closing drops the lock
-    return True
-
-
-def free_instance(instances: range, lock_dir: Path = PX4_LOCK_DIR) -> int:
-    for n in instances:
-        if instance_is_free(n, lock_dir):
-            return n
-    raise RuntimeError(f"every PX4 instance in {instances.start}..{instances.stop - 1} is taken "
-                       f"(lock files {lock_dir}/px4_lock-N)")
-
-
-def command_path(px4_dir: Path, work: Path) -> str:
-    """PATH for PX4's startup script. A build has ``bin/px4-<module>`` as symlinks to px4; a
-    copy that flattened them into plain files cannot run them, so links are made afresh in
-    the working directory (the shell goes on to the next PATH entry after a file it may not run)."""
-    path = os.environ.get("PATH", "")
-    probe = px4_dir / "bin" / "px4-param"
-    if probe.exists() and not os.access(probe, os.X_OK):
-        links = work / "px4-commands"
-        links.mkdir(exist_ok=True)
-        for f in (px4_dir / "bin").iterdir():
-            if f.name.startswith("px4-") and f.name != "px4-alias.sh" and not (links / f.name).exists():
-                (links / f.name).symlink_to(px4_dir / "bin" / "px4")
-        path = f"{links}:{path}"
-    return path
+def free_instance(instances: range) -> int:
+    return px4_launch.allocate_instances(1, (instances.start, instances.stop - 1))[0]
 
 
 @dataclass
@@ -80,28 +43,29 @@ class Px4Sitl:
 
     @property
     def api_url(self) -> str:
-        return f"udpout://127.0.0.1:{14580 + self.instance}"
+        return px4_launch.agent_url(self.instance)
 
     @property
     def gcs_port(self) -> int:
-        return 18570 + self.instance
+        return px4_launch.bound_udp_ports(self.instance)["gcs"]
 
     def start(self) -> None:
         self.work.mkdir(parents=True, exist_ok=True)
-        env = dict(os.environ, PX4_SIM_MODEL="sihsim_quadx", PX4_SIMULATOR="sihsim",
-                   PX4_HOME_LAT=repr(self.home[0]), PX4_HOME_LON=repr(self.home[1]),
-                   PATH=command_path(self.px4_dir, self.work))
+        build = px4_launch.find_px4_build(self.px4_dir)
+        binary = px4_launch.link_px4_commands(build, self.work / "bin")
+        env = px4_launch.px4_env((*self.home, PX4_DEFAULT_HOME[2]), os.environ)
+        env["PATH"] = f"{binary.parent}:{env.get('PATH', '')}"
         self.log = open(self.work / "px4.log", "w")
-        self.proc = subprocess.Popen([str(self.px4_dir / "bin" / "px4"), "-i", str(self.instance), "-d",
-                                      str(self.px4_dir / "etc")], cwd=self.work, env=env, stdin=subprocess.DEVNULL,
-                                     stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
+        self.proc = subprocess.Popen(px4_launch.px4_argv(binary, build, self.instance), cwd=self.work,
+                                     env=env, stdin=subprocess.DEVNULL, stdout=self.log,
+                                     stderr=subprocess.STDOUT, start_new_session=True)
 
     def wait_ready(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"PX4 instance {self.instance} exited ({self.proc.returncode}):\n{self.tail()}")
-            if "Ready for takeoff" in (self.work / "px4.log").read_text(errors="replace"):
+            if any(px4_launch.ready_line(line) for line in self.tail(200).splitlines()):
                 return
             time.sleep(0.2)
         raise RuntimeError(f"PX4 instance {self.instance} not ready within {timeout_s:.0f} s:\n{self.tail()}")
@@ -109,11 +73,19 @@ class Px4Sitl:
     def tail(self, lines: int = 30) -> str:
         return "\n".join((self.work / "px4.log").read_text(errors="replace").splitlines()[-lines:])
 
+    def pause(self) -> None:
+        """SIGSTOP the whole PX4 process: silent on every link, as a dead autopilot is."""
+        os.killpg(self.proc.pid, signal.SIGSTOP)
+
+    def resume(self) -> None:
+        os.killpg(self.proc.pid, signal.SIGCONT)
+
     def stop(self) -> None:
         p = self.proc
         if p is None:
             return
         if p.poll() is None:
+            os.killpg(p.pid, signal.SIGCONT)
             os.killpg(p.pid, signal.SIGTERM)
             try:
                 p.wait(10)
@@ -121,3 +93,112 @@ class Px4Sitl:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait(10)
         self.log.close()
+
+
+class GcsProbe:
+    """PX4's GCS link (UDP 18570 + N): PX4 sends to whoever spoke to it; we send heartbeats.
+    Keeps (time, north, east, relative altitude) samples and the landed and armed states."""
+
+    def __init__(self, port: int) -> None:
+        from pymavlink import mavutil
+
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=245,
+                                               source_component=190)
+        self.samples: list[tuple[float, float, float, float]] = []
+        self.ned = None
+        self.landed_state = None
+        self.armed = None
+        self.main_mode = None     # PX4's custom main mode (px4_custom_mode.h: 6 is OFFBOARD)
+        self.modes: list[tuple[float, int]] = []   # (time, main mode) at each change
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from pymavlink import mavutil
+
+        last_hb = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now - last_hb > 0.5:
+                self.conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                last_hb = now
+            msg = self.conn.recv_match(blocking=True, timeout=0.2)
+            if msg is None:
+                continue
+            kind = msg.get_type()
+            if kind == "LOCAL_POSITION_NED":
+                self.ned = (msg.x, msg.y, msg.z)
+            elif kind == "GLOBAL_POSITION_INT" and self.ned is not None:
+                self.samples.append((time.monotonic(), self.ned[0], self.ned[1], msg.relative_alt / 1000.0,
+                                     self.ned[2]))
+            elif kind == "EXTENDED_SYS_STATE":
+                self.landed_state = msg.landed_state
+            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                self.armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                main_mode = (msg.custom_mode >> 16) & 0xFF
+                if main_mode != self.main_mode:
+                    self.modes.append((time.monotonic(), main_mode))
+                self.main_mode = main_mode
+
+    def mode_since(self, t0: float) -> list[int]:
+        """The main modes PX4 reported after ``t0``, in order."""
+        return [m for t, m in self.modes if t >= t0]
+
+    def between(self, t0: float, t1: float):
+        return [s for s in self.samples if t0 <= s[0] <= t1]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.conn.close()
+
+
+def _free_port() -> int:
+    from companion.swarm.ports import PortAllocator
+
+    alloc = PortAllocator()
+    port = alloc.one()
+    alloc.release()
+    return port
+
+
+def _free_port() -> int:
+    from companion.swarm.ports import PortAllocator
+
+    alloc = PortAllocator()
+    port = alloc.one()
+    alloc.release()
+    return port
+
+
+def start_agent(px4: Px4Sitl, tmp_path: Path, altitude_m: float, failsafe: str = ""):
+    """The real agent (``companion run``) on one PX4, flying the solo scenario (the formation's
+    centre term alone: from (0, 0) towards (3, 0) at 0.5 m/s); (process, Output)."""
+    from tests.agent.sitl_harness import SOLO_SCENARIO, Output
+
+    (tmp_path / "solo.yaml").write_text(SOLO_SCENARIO)
+    zenoh = _free_port()
+    config = tmp_path / "drone.yaml"
+    config.write_text(f"""
+agent: {{id: 1, name: px4solo, slot: 0}}
+swarm: {{name: px4solo{zenoh}, members: [1]}}
+scenario: solo.yaml
+autopilot: {{url: "{px4.api_url}", system_id: {px4.system_id}}}
+pose: {{source: autopilot, origin: {{lat_deg: {SIH_HOME[0]}, lon_deg: {SIH_HOME[1]}}}}}
+mesh: {{listen: ["tcp/127.0.0.1:{zenoh}"]}}
+flight: {{altitude_m: {altitude_m}}}
+failsafe: {{on_sigterm: land, hold_when_alone: false{failsafe}}}
+start: {{wait_for_command: false, barrier_timeout_s: 10, connect_timeout_s: 60, takeoff_timeout_s: 40}}
+""")
+    agent = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(config)], cwd=tmp_path,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"), stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    return agent, Output(agent.stdout)
+
+
+def end_agent(agent: subprocess.Popen) -> None:
+    if agent.poll() is None:
+        os.killpg(agent.pid, signal.SIGCONT)
+        os.killpg(agent.pid, signal.SIGKILL)
+        agent.wait(10)

@@ -18,8 +18,7 @@ import time
 
 import pytest
 
-from tests.agent.sitl_harness import SOLO_SCENARIO, Output
-from tests.px4.px4_sitl import SIH_HOME
+from tests.px4.px4_sitl import GcsProbe, start_agent
 
 pytestmark = [pytest.mark.px4, pytest.mark.slow]
 
@@ -27,84 +26,9 @@ ALTITUDE_M = 1.5
 OFFBOARD_S = 12.0        # of the law's flight: from (0, 0) towards (3, 0) at 0.5 m/s
 
 
-class GcsProbe:
-    """PX4's GCS link (UDP 18570 + N): PX4 sends to whoever spoke to it; we send heartbeats.
-    Keeps (time, north, east, relative altitude) samples and the landed and armed states."""
-
-    def __init__(self, port: int) -> None:
-        from pymavlink import mavutil
-
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=245,
-                                               source_component=190)
-        self.samples: list[tuple[float, float, float, float]] = []
-        self.ned = None
-        self.landed_state = None
-        self.armed = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        from pymavlink import mavutil
-
-        last_hb = 0.0
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if now - last_hb > 0.5:
-                self.conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-                last_hb = now
-            msg = self.conn.recv_match(blocking=True, timeout=0.2)
-            if msg is None:
-                continue
-            kind = msg.get_type()
-            if kind == "LOCAL_POSITION_NED":
-                self.ned = (msg.x, msg.y, msg.z)
-            elif kind == "GLOBAL_POSITION_INT" and self.ned is not None:
-                self.samples.append((time.monotonic(), self.ned[0], self.ned[1], msg.relative_alt / 1000.0,
-                                     self.ned[2]))
-            elif kind == "EXTENDED_SYS_STATE":
-                self.landed_state = msg.landed_state
-            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
-                self.armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-
-    def between(self, t0: float, t1: float):
-        return [s for s in self.samples if t0 <= s[0] <= t1]
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-        self.conn.close()
-
-
-def _free_port() -> int:
-    from companion.swarm.ports import PortAllocator
-
-    alloc = PortAllocator()
-    port = alloc.one()
-    alloc.release()
-    return port
-
-
 def test_one_agent_flies_px4_through_offboard_and_lands_on_sigterm(px4, tmp_path):
-    (tmp_path / "solo.yaml").write_text(SOLO_SCENARIO)
-    zenoh = _free_port()
-    config = tmp_path / "drone.yaml"
-    config.write_text(f"""
-agent: {{id: 1, name: px4solo, slot: 0}}
-swarm: {{name: px4solo{zenoh}, members: [1]}}
-scenario: solo.yaml
-autopilot: {{url: "{px4.api_url}", system_id: {px4.system_id}}}
-pose: {{source: autopilot, origin: {{lat_deg: {SIH_HOME[0]}, lon_deg: {SIH_HOME[1]}}}}}
-mesh: {{listen: ["tcp/127.0.0.1:{zenoh}"]}}
-flight: {{altitude_m: {ALTITUDE_M}}}
-failsafe: {{on_sigterm: land, hold_when_alone: false}}
-start: {{wait_for_command: false, barrier_timeout_s: 10, connect_timeout_s: 60, takeoff_timeout_s: 40}}
-""")
     probe = GcsProbe(px4.gcs_port)
-    agent = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(config)], cwd=tmp_path,
-                             env=dict(os.environ, PYTHONUNBUFFERED="1"), stdout=subprocess.PIPE,
-                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    out = Output(agent.stdout)
+    agent, out = start_agent(px4, tmp_path, ALTITUDE_M)
     try:
         out.wait_for("autopilot connected", 90)
         out.wait_for("armed", 30)
