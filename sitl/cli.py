@@ -3,6 +3,7 @@
     sitl --vehicles 4                       # 4 vehicles, MAVLink to 127.0.0.1:14540..14543
     sitl --scenario configs/scenarios/paper-test1.yaml --natnet
     sitl --vehicles-file my-swarm.yaml --base-port 24540 --control-port 0
+    sitl --vehicles 1 --px4-like            # PX4's pace, heartbeats, ACK routing, EKF-like noise
     sitl fault --control-port P --vehicle 1 drop_link --duration-s 3
     sitl fault --control-port P status
 
@@ -26,6 +27,7 @@ from .dynamics import MODELS, DynamicsSpec
 from .faults import KINDS, FaultError, send_fault
 from .layout import file_layout, row_layout, scenario_layout
 from .params import ParamTable
+from .profile import PX4_LIKE, AutopilotProfile
 from .world import NatNetOptions, World, WorldOptions
 
 __all__ = ["main", "build_parser"]
@@ -94,6 +96,24 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--vision-vehicles", type=_index_list, default=(), metavar="I,J,...",
                    help="these vehicles (0-based) use vision only, whatever --position-source says "
                         "(the virtual drones of a mixed swarm that fly on the virtual OptiTrack)")
+    x = p.add_argument_group("closer to a real PX4 SIH (sitl/profile.py; the defaults are fast and exact; "
+                             "a vehicles file's 'autopilot:' keys override these per vehicle)")
+    x.add_argument("--px4-like", action="store_true",
+                   help="all of the below at once, with the noise measured on PX4 v1.16 SIH "
+                        f"(height {PX4_LIKE.gps_height_noise_m:g} m, horizontal {PX4_LIKE.ekf_position_noise_m:g} m)")
+    x.add_argument("--px4-timings", action="store_true",
+                   help="PX4's pace: 2 s spool-up, takeoff speed ramp (MPC_TKO_RAMP_T), land detector delay, "
+                        "the mode from before the landing after an auto-disarm")
+    x.add_argument("--no-heartbeat-on-change", action="store_true",
+                   help="no extra heartbeat on a mode or arming change (PX4: the next 1 Hz one shows it)")
+    x.add_argument("--acks-to-sender", action="store_true",
+                   help="COMMAND_ACK only to the address the command came from, not the GCS link too")
+    x.add_argument("--gps-height-noise", type=_metres, default=None, metavar="M",
+                   help="EKF-like height error (std [m], wanders over ~10 s): the ground and home are not at z = 0")
+    x.add_argument("--ekf-position-noise", type=_metres, default=None, metavar="M",
+                   help="EKF-like horizontal position error (std [m], wanders over ~10 s)")
+    x.add_argument("--px4-streams", action="store_true",
+                   help="PX4's extra API-link streams (HIGHRES_IMU, ODOMETRY, ATTITUDE_QUATERNION, ...)")
     n = p.add_argument_group("virtual OptiTrack (NatNet 4.1)")
     n.add_argument("--natnet", action="store_true", help="stream vehicles, obstacles and target as rigid bodies")
     n.add_argument("--natnet-command-port", type=int, default=1510)
@@ -132,6 +152,35 @@ def _fault_main(argv: list[str]) -> int:
 VISION_ONLY = {"EKF2_EV_CTRL": 1, "EKF2_GPS_CTRL": 0, "EKF2_HGT_REF": 3}
 
 
+def _metres(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"wants a length in metres, got {text!r}") from None
+    if not (v >= 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"wants a finite length >= 0 [m], got {text!r}")
+    return v
+
+
+def _autopilot(args) -> AutopilotProfile:
+    """The profile of every vehicle from the command line (see sitl.profile)."""
+    ap = PX4_LIKE if args.px4_like else AutopilotProfile()
+    changes = {}
+    if args.px4_timings:
+        changes["timings"] = "px4"
+    if args.no_heartbeat_on_change:
+        changes["heartbeat_on_change"] = False
+    if args.acks_to_sender:
+        changes["acks_to_sender"] = True
+    if args.gps_height_noise is not None:
+        changes["gps_height_noise_m"] = args.gps_height_noise
+    if args.ekf_position_noise is not None:
+        changes["ekf_position_noise_m"] = args.ekf_position_noise
+    if args.px4_streams:
+        changes["streams"] = "px4"
+    return replace(ap, **changes)
+
+
 def _index_list(text: str) -> tuple[int, ...]:
     try:
         out = tuple(int(t) for t in text.split(",") if t.strip())
@@ -153,12 +202,13 @@ def _layout(args):
     if "lag_s" in given and "model" not in given:
         given["model"] = "first_order"   # a lag means the first-order model
     dyn = DynamicsSpec(**{**given, "accel_limit": args.accel_limit, "noise_std": args.noise_std, "seed": args.seed})
+    ap = _autopilot(args)
     if args.scenario:
-        layout = scenario_layout(args.scenario, dyn, params, override=frozenset(given))
+        layout = scenario_layout(args.scenario, dyn, params, override=frozenset(given), autopilot=ap)
     elif args.vehicles_file:
-        layout = file_layout(args.vehicles_file, dyn, params)
+        layout = file_layout(args.vehicles_file, dyn, params, autopilot=ap)
     else:
-        layout = row_layout(args.vehicles or 1, args.spacing, dyn, params)
+        layout = row_layout(args.vehicles or 1, args.spacing, dyn, params, autopilot=ap)
     for i in args.vision_vehicles:
         if i >= len(layout.vehicles):
             raise ValueError(f"--vision-vehicles: vehicle {i} does not exist ({len(layout.vehicles)} vehicles, 0-based)")

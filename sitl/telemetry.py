@@ -21,7 +21,7 @@ from companion import frames
 if TYPE_CHECKING:  # pragma: no cover
     from .vehicle import Vehicle
 
-__all__ = ["GeoRef", "TelemetryScheduler", "DEFAULT_RATES_HZ", "PX4_VERSION"]
+__all__ = ["GeoRef", "TelemetryScheduler", "DEFAULT_RATES_HZ", "PX4_STREAM_RATES_HZ", "PX4_VERSION"]
 
 M = mavlink2
 EARTH_RADIUS_M = 6_371_000.0
@@ -68,6 +68,21 @@ DEFAULT_RATES_HZ: dict[int, float] = {
 }
 
 
+# ``streams: px4`` (sitl.profile): what a PX4 v1.16 SIH adds on its API link ("onboard" mode),
+# so that a client meets about the same number of messages and bytes as on PX4.
+PX4_STREAM_RATES_HZ: dict[int, float] = {
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+    M.MAVLINK_MSG_ID_HIGHRES_IMU: 50.0,
+    M.MAVLINK_MSG_ID_ODOMETRY: 30.0,
+    M.MAVLINK_MSG_ID_ALTITUDE: 10.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 10.0,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 10.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 8.0,
+}
+
+
 def _q_from_yaw(yaw: float, roll: float = 0.0, pitch: float = 0.0) -> list[float]:
     q = frames.euler_zyx_to_quat(roll, pitch, yaw)
     return [q.w, q.x, q.y, q.z]
@@ -105,7 +120,7 @@ def _battery_percent(v: "Vehicle", now: float) -> int:
 
 
 def _extended_sys_state(v: "Vehicle", now: float):
-    return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, v.landed_state())
+    return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, v.landed_state(now))
 
 
 def _local_position_ned(v: "Vehicle", now: float):
@@ -189,6 +204,39 @@ def _odometry(v: "Vehicle", now: float):
                                       nan21, nan21, 0, M.MAV_ESTIMATOR_TYPE_NAIVE, 100)
 
 
+def _highres_imu(v: "Vehicle", now: float):
+    usec = int((now - v.boot_time) * 1e6)
+    return M.MAVLink_highres_imu_message(usec, 0.0, 0.0, -9.81, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4,
+                                         1013.0 - 0.12 * float(v.dyn.position[2]), 0.0,
+                                         float(v.dyn.position[2] + v.georef.alt0_m), 25.0, 0x1FFF, 0)
+
+
+def _altitude(v: "Vehicle", now: float):
+    p = v.estimated_position(now)
+    amsl = float(p[2] + v.georef.alt0_m)
+    return M.MAVLink_altitude_message(int((now - v.boot_time) * 1e6), amsl, amsl, float(p[2]),
+                                      float(p[2] - v.home[2]), float(p[2] - v.ground_z), math.nan)
+
+
+def _attitude_target(v: "Vehicle", now: float):
+    return M.MAVLink_attitude_target_message(v.time_boot_ms(now), 0, _q_from_yaw(v.yaw_ned, v.roll, v.pitch),
+                                             0.0, 0.0, 0.0, 0.5 if v.armed else 0.0)
+
+
+def _position_target_local_ned(v: "Vehicle", now: float):
+    p, _ = v.local_ned(now)
+    vel = frames.world_velocity_to_ned(v.v_cmd)
+    return M.MAVLink_position_target_local_ned_message(v.time_boot_ms(now), M.MAV_FRAME_LOCAL_NED, 0,
+                                                       *map(float, p), *map(float, vel), 0.0, 0.0, 0.0,
+                                                       v.yaw_ned, 0.0)
+
+
+def _servo_output_raw(v: "Vehicle", now: float):
+    pwm = 1500 if v.armed else 900
+    return M.MAVLink_servo_output_raw_message(int((now - v.boot_time) * 1e6) & 0xFFFFFFFF, 0,
+                                              pwm, pwm, pwm, pwm, 0, 0, 0, 0)
+
+
 def _autopilot_version(v: "Vehicle", now: float):
     caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
             | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
@@ -215,19 +263,26 @@ _BUILDERS: dict[int, Callable] = {
     M.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
     M.MAVLINK_MSG_ID_ODOMETRY: _odometry,
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
+    M.MAVLINK_MSG_ID_HIGHRES_IMU: _highres_imu,
+    M.MAVLINK_MSG_ID_ALTITUDE: _altitude,
+    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: _attitude_target,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: _position_target_local_ned,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: _servo_output_raw,
 }
 
 
 class TelemetryScheduler:
     """Per-vehicle stream intervals and due times (world clock, seconds)."""
 
-    def __init__(self, now: float) -> None:
+    def __init__(self, now: float, px4_streams: bool = False) -> None:
         self._interval: dict[int, float | None] = {}
         self._due: dict[int, float] = {}
         self._once: set[int] = set()
         self._requested: set[int] = set()   # rates a client set: always kept
         self.rate_scale = 1.0               # the world's interval multiplier for the others
-        for msg_id, hz in DEFAULT_RATES_HZ.items():
+        self._defaults = {**DEFAULT_RATES_HZ, **(PX4_STREAM_RATES_HZ if px4_streams else {})}
+        for msg_id in _BUILDERS:
+            hz = self._defaults.get(msg_id, 0.0)
             self._interval[msg_id] = 1.0 / hz if hz > 0 else None
             self._due[msg_id] = now
 
@@ -244,7 +299,7 @@ class TelemetryScheduler:
         if not math.isfinite(interval_us) or interval_us < 0:
             self._interval[msg_id] = None
         elif interval_us == 0:
-            hz = DEFAULT_RATES_HZ.get(msg_id, 0.0)
+            hz = self._defaults.get(msg_id, 0.0)
             self._interval[msg_id] = 1.0 / hz if hz > 0 else None
         else:
             self._interval[msg_id] = max(interval_us * 1e-6, 0.002)   # PX4 caps at the link's budget

@@ -25,7 +25,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 from companion import frames
 
 from .dynamics import Dynamics, DynamicsSpec, make_dynamics
+from .estimator import EstimatorError
 from .params import ParamTable, decode_value, encode_value
+from .profile import AutopilotProfile
 from .px4 import ModeNotFlown, NavState, base_mode, custom_mode, nav_state_from_custom
 from .telemetry import GeoRef, TelemetryScheduler
 
@@ -63,8 +65,8 @@ class VehicleConfig:
     start: tuple[float, float, float]          # world [m]; z is the floor under it
     dynamics: DynamicsSpec = field(default_factory=DynamicsSpec)
     params: dict[str, float | int] = field(default_factory=dict)  # PX4 parameter overrides
-    spool_up_s: float = 0.5                    # armed -> able to lift off (real PX4 SIH: ~2 s)
     name: str = ""
+    autopilot: AutopilotProfile = field(default_factory=AutopilotProfile)  # how PX4-like (sitl.profile)
 
     @property
     def sysid(self) -> int:
@@ -98,12 +100,18 @@ class Vehicle:
         self.boot_time = now
         self.ground_z = float(config.start[2])
         self.dyn: Dynamics = make_dynamics(config.dynamics, config.start)
+        self.profile = config.autopilot
+        seed = None if config.dynamics.seed is None else config.dynamics.seed + 7919 * config.index
+        self.estimator = EstimatorError(self.profile.ekf_position_noise_m, self.profile.gps_height_noise_m, seed)
+        self.reply: Callable[[object], None] = out   # the world may answer only the sender
         self.armed = False
         self.armed_at = 0.0
         self.user_mode = NavState.LOITER       # PX4 SIH boots showing AUTO (0x1d disarmed)
         self.nav = NavState.LOITER
         self.on_ground = True
         self.touchdown_at: float | None = now
+        self.takeoff_started_at = now
+        self.mode_before_auto: NavState | None = None   # restored after an auto-disarm (timings: px4)
         self.hold_target = self.dyn.position.copy()
         self.takeoff_alt_z = self.ground_z
         self.rtl_phase_land = False
@@ -118,10 +126,10 @@ class Vehicle:
         self.vision_offset = np.zeros(3)      # estimate - truth while vision is the source
         self.vision_accepted = 0
         self.vision_rejected = 0
-        self.home = self.dyn.position.copy()
+        self.home = self.estimated_position(now)
         self.home_set = True
         self.last_heartbeat_sent = -math.inf
-        self.telemetry = TelemetryScheduler(now)
+        self.telemetry = TelemetryScheduler(now, px4_streams=self.profile.streams == "px4")
         self.stats = {"commands": 0, "acks": 0, "setpoints": 0, "setpoints_ignored": 0}
 
     # ------------------------------------------------------------------ estimator
@@ -148,19 +156,33 @@ class Vehicle:
         truth = self.dyn.measured_position()
         if self.vision_is_position_source and self.vision_fresh(now):
             return truth + self.vision_offset
-        return truth
+        return truth + self.estimator.offset
 
     def local_ned(self, now: float) -> tuple[np.ndarray, np.ndarray]:
         """(position, velocity) in the shared world-aligned NED frame [m, m/s]."""
         p = frames.world_to_ned(self.estimated_position(now))
-        v = frames.world_velocity_to_ned(self.dyn.measured_velocity())
+        v = frames.world_velocity_to_ned(self.dyn.measured_velocity() + self._estimate_rate(now))
         return p, v
+
+    def _estimate_rate(self, now: float) -> np.ndarray:
+        """The estimate error's rate [m/s, world] when the GPS/EKF estimate is the source."""
+        if self.vision_is_position_source and self.vision_fresh(now):
+            return np.zeros(3)
+        return self.estimator.rate
 
     # ------------------------------------------------------------------ state helpers
 
-    def landed_state(self) -> int:
-        if self.on_ground:
+    def landed_detected(self, now: float) -> bool:
+        """On the ground, and (timings: px4) for as long as PX4's land detector needs."""
+        if not self.on_ground:
+            return False
+        return self.touchdown_at is None or now - self.touchdown_at >= self.profile.land_detect_s
+
+    def landed_state(self, now: float | None = None) -> int:
+        if self.on_ground and (now is None or self.landed_detected(now)):
             return M.MAV_LANDED_STATE_ON_GROUND
+        if self.on_ground:
+            return M.MAV_LANDED_STATE_LANDING     # touched down, the land detector not sure yet
         if self.nav is NavState.TAKEOFF:
             return M.MAV_LANDED_STATE_TAKEOFF
         if self.nav is NavState.LAND or (self.nav is NavState.RTL and self.rtl_phase_land):
@@ -184,8 +206,14 @@ class Vehicle:
             custom_mode(self.nav), status, 3))
         self.last_heartbeat_sent = now
 
+    def _announce(self, now: float) -> None:
+        """A mode or arming change: an extra heartbeat at once, unless the profile says not
+        (PX4 v1.16 shows a change only in its next 1 Hz heartbeat)."""
+        if self.profile.heartbeat_on_change:
+            self.send_heartbeat(now)
+
     def _set_nav(self, nav: NavState, now: float) -> None:
-        """Effective navigation state; a change is announced by a heartbeat at once (as PX4)."""
+        """Effective navigation state; a change is announced (see _announce)."""
         if nav is self.nav:
             return
         entering_hold = nav in (NavState.LOITER, NavState.POSCTL, NavState.ALTCTL)
@@ -198,8 +226,10 @@ class Vehicle:
                 self.hold_target[2] = max(self.hold_target[2], self.ground_z)
         if nav is NavState.RTL:
             self.rtl_phase_land = False
+        if nav is NavState.TAKEOFF:
+            self.takeoff_started_at = now
         self.nav = nav
-        self.send_heartbeat(now)
+        self._announce(now)
 
     def _arm(self, now: float) -> None:
         self.armed = True
@@ -208,7 +238,7 @@ class Vehicle:
         self.home = self.estimated_position(now)     # PX4 sets home at arming
         self.home_set = True
         self.v_cmd = np.zeros(3)
-        self.send_heartbeat(now)
+        self._announce(now)
         self.telemetry.request_once(M.MAVLINK_MSG_ID_HOME_POSITION)
 
     def _disarm(self, now: float, why: str) -> None:
@@ -218,7 +248,7 @@ class Vehicle:
         self.v_cmd = np.zeros(3)
         if why:
             self.statustext(M.MAV_SEVERITY_INFO, f"Disarmed by {why}")
-        self.send_heartbeat(now)
+        self._announce(now)
 
     # ------------------------------------------------------------------ messages in
 
@@ -248,7 +278,7 @@ class Vehicle:
 
     def _ack(self, msg, command: int, result: int, progress: int = 0) -> None:
         self.stats["acks"] += 1
-        self.out(M.MAVLink_command_ack_message(command, result, progress, 0,
+        self.reply(M.MAVLink_command_ack_message(command, result, progress, 0,
                                                msg.get_srcSystem(), msg.get_srcComponent()))
 
     def _command(self, command: int, p: tuple, msg, now: float, is_int: bool, frame: int = 0) -> None:
@@ -300,6 +330,9 @@ class Vehicle:
         """PX4 UserModeIntention::change: always allowed disarmed, else only if the mode can run."""
         if self.armed and not self._mode_can_run(nav, now):
             return False
+        landing_modes = (NavState.TAKEOFF, NavState.LAND, NavState.RTL)
+        if nav in landing_modes and self.user_mode not in landing_modes:
+            self.mode_before_auto = self.user_mode
         self.user_mode = nav
         if nav is NavState.TAKEOFF:
             self._prepare_takeoff(math.nan, now)
@@ -572,14 +605,16 @@ class Vehicle:
 
     def step(self, dt: float, now: float) -> None:
         """Commander + navigator + controller + physics for one fixed step dt [s]."""
+        self.estimator.step(dt)
         self._update_nav_state(now)
         v_req = self._velocity_setpoint(now) if self.armed else np.zeros(3)
-        lifting = bool(v_req[2] > LIFTOFF_MIN_UP_MPS) and now - self.armed_at >= self.config.spool_up_s
+        lifting = bool(v_req[2] > LIFTOFF_MIN_UP_MPS) and now - self.armed_at >= self.profile.spool_up_s
         if self.on_ground and not lifting:
             self.v_cmd = np.zeros(3)          # on the ground and not climbing: pinned to the floor
             v_sp = self.v_cmd.copy()
         else:
-            v_sp = self._apply_limits(v_req, dt)
+            # the controller flies the estimate: its velocity (truth + error rate) follows v_cmd
+            v_sp = self._apply_limits(v_req, dt) - self._estimate_rate(now)
         v_before = self.dyn.velocity.copy()
         self._physics(dt, v_sp, now, lifting)
         self._auto_disarm(now)
@@ -589,7 +624,8 @@ class Vehicle:
     def _update_nav_state(self, now: float) -> None:
         """PX4 Failsafe::checkModeFallback: the user's mode unless it cannot run now."""
         nav = self.user_mode
-        if nav is NavState.OFFBOARD and not self.offboard_signal_ok(now):
+        disarmed_shows_intent = self.profile.px4_timings and not self.armed   # PX4: OFFBOARD, disarmed
+        if nav is NavState.OFFBOARD and not self.offboard_signal_ok(now) and not disarmed_shows_intent:
             action = int(self.params["COM_OBL_RC_ACT"])
             if action == 7 or action == 6:        # disarm / terminate
                 if self.armed:
@@ -610,10 +646,10 @@ class Vehicle:
         nav = self.nav
         cruise = self.speed_override or float(self.params["MPC_XY_CRUISE"])
         if nav is NavState.TAKEOFF:
-            if self.armed and now - self.armed_at < self.config.spool_up_s:
+            if self.armed and now - self.armed_at < self.profile.spool_up_s:
                 return np.zeros(3)
             v = self._towards(here, np.array([self.hold_target[0], self.hold_target[1], self.takeoff_alt_z]), cruise)
-            v[2] = min(v[2], float(self.params["MPC_TKO_SPEED"]))
+            v[2] = min(v[2], float(self.params["MPC_TKO_SPEED"]) * self._takeoff_ramp(now))
             if abs(self.takeoff_alt_z - here[2]) < 0.1:
                 # navigator: takeoff done -> hold (PX4 switches to AUTO_LOITER)
                 self.user_mode = NavState.LOITER
@@ -639,6 +675,14 @@ class Vehicle:
         if nav is NavState.OFFBOARD:
             return self._offboard_velocity(here, now)
         return np.zeros(3)
+
+    def _takeoff_ramp(self, now: float) -> float:
+        """Share of the takeoff climb speed allowed now: PX4 ramps it up over MPC_TKO_RAMP_T
+        from the moment the motors could lift (timings: px4); the stub climbs at once."""
+        if not self.profile.px4_timings:
+            return 1.0
+        start = max(self.takeoff_started_at, self.armed_at + self.profile.spool_up_s)
+        return min(1.0, max(0.1, (now - start) / float(self.params["MPC_TKO_RAMP_T"])))
 
     def _offboard_velocity(self, here: np.ndarray, now: float) -> np.ndarray:
         sp = self.setpoint
@@ -722,10 +766,15 @@ class Vehicle:
             return
         took_off = self.touchdown_at > self.armed_at
         limit = float(self.params["COM_DISARM_LAND"] if took_off else self.params["COM_DISARM_PRFLT"])
+        if took_off:
+            limit += self.profile.land_detect_s     # PX4 counts from the land detector's verdict
         if limit > 0 and now - self.touchdown_at >= limit:
             self._disarm(now, "auto disarm on land" if took_off else "auto preflight disarming")
             if self.user_mode in (NavState.LAND, NavState.RTL, NavState.TAKEOFF):
-                self.user_mode = NavState.LOITER   # PX4 resets the mode to hold after landing
+                # PX4 v1.16 shows the mode from before the takeoff or landing again (OFFBOARD
+                # after an offboard flight); the fast stub resets to hold
+                before = self.mode_before_auto if self.profile.px4_timings else None
+                self.user_mode = before or NavState.LOITER
 
     def _update_tilt(self, accel_world: np.ndarray, dt: float) -> None:
         """Roll and pitch a multicopter needs for its horizontal acceleration (reported only)."""

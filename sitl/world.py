@@ -10,6 +10,7 @@ everything; :meth:`World.run` runs until cancelled.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import sys
 import time
@@ -79,6 +80,7 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         self.sent = 0
         self.received = 0
         self.errors = 0
+        self._sender: tuple[str, int] | None = None   # who sent the message being handled
 
     @property
     def faults(self) -> FaultState:
@@ -99,6 +101,22 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         else:
             self._sendto_all(buf)
 
+    def reply_to_sender(self, msg) -> None:
+        """Send msg only to the address whose message is being handled (PX4 answers a command
+        on the link it came from); outside a handler, as :meth:`send` to everyone."""
+        if self._sender is None:
+            self.mav.send(msg)
+            return
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        if self._blocked() or self.transport is None:
+            return
+        dest = self._sender
+        if self.faults.delay_s > 0:
+            self.world.loop.call_later(self.faults.delay_s, self._sendto, buf, (dest,))
+        else:
+            self._sendto(buf, (dest,))
+
     def _sendto_all(self, buf: bytes) -> None:
         if self.transport is None or self.faults.killed:
             return
@@ -109,6 +127,11 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
                 del self.peers[addr]
             else:
                 dests.add(addr)
+        self._sendto(buf, dests)
+
+    def _sendto(self, buf: bytes, dests) -> None:
+        if self.transport is None or self.faults.killed:
+            return
         for addr in dests:
             try:
                 self.transport.sendto(buf, addr)
@@ -141,12 +164,15 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
             if msg.get_type() == "BAD_DATA":
                 continue
             self.received += 1
+            self._sender = addr
             try:
                 vehicle.handle(msg, now)
             except Exception as e:   # a message we cannot use must not stop the vehicle
                 self.errors += 1
                 if self.errors <= 5:
                     print(f"sitl: vehicle {self.index}: {msg.get_type()} not handled: {e!r}", file=sys.stderr)
+            finally:
+                self._sender = None
 
 
 class World:
@@ -186,7 +212,10 @@ class World:
             local = self.options.bind_port_base + cfg.index if self.options.bind_port_base else 0
             await self.loop.create_datagram_endpoint(lambda ep=ep: ep, local_addr=("127.0.0.1", local))
             self.endpoints.append(ep)
-            self.vehicles.append(Vehicle(cfg, now, ep.mav.send))
+            vehicle = Vehicle(cfg, now, ep.mav.send)
+            if cfg.autopilot.acks_to_sender:
+                vehicle.reply = ep.reply_to_sender
+            self.vehicles.append(vehicle)
         self._control, _ = await self.loop.create_datagram_endpoint(
             lambda: _ControlProtocol(self), local_addr=("127.0.0.1", self.options.control_port))
         self.control_port = self._control.get_extra_info("sockname")[1]
@@ -278,6 +307,7 @@ class World:
                           "start": [float(c) for c in v.config.start],
                           "rigid_body_name": v.config.body_name, "rigid_body_id": v.config.index + 1,
                           "dynamics": v.config.dynamics.model,
+                          "autopilot": dataclasses.asdict(v.config.autopilot),
                           "position_source": ("vision" if not v.gps_is_position_source else
                                               "vision+gps" if v.vision_is_position_source else "gps")}
                          for v, ep in zip(self.vehicles, self.endpoints)],
