@@ -54,6 +54,7 @@ TAKEOFF_ALT_M = 2.5           # MIS_TAKEOFF_ALT's default on both
 LEG_SPEED_MPS = 1.0
 LEG_S = 3.0
 TAP_SYSID, TAP_COMPID = 250, 190
+LENGTH_TOL_M = 0.15           # lengths and speeds this close count as the same
 
 
 @dataclass
@@ -554,13 +555,15 @@ def judge(metric: Metric, stub: list, px4: list) -> bool:
     if any(isinstance(v, str) for v in (a_lo, a_hi, b_lo, b_hi)):
         return False
     if metric.kind == "length":
-        tol = 0.3
-        return a_lo <= b_hi + tol and b_lo <= a_hi + tol
+        # the same level, and the same spread over runs (a noise the stub lacks is a difference)
+        return (abs(statistics.fmean(stub) - statistics.fmean(px4)) <= LENGTH_TOL_M
+                and abs((a_hi - a_lo) - (b_hi - b_lo)) <= 2 * LENGTH_TOL_M)
     if metric.kind == "time":
         if math.isinf(a_hi) or math.isinf(b_hi):
             return math.isinf(a_hi) == math.isinf(b_hi)
-        # overlapping ranges, or within a factor of 2 / 0.3 s
-        return (a_lo <= b_hi and b_lo <= a_hi) or abs(a_hi - b_hi) <= max(0.3, 0.5 * max(a_hi, b_hi))
+        # overlapping ranges, or means within a quarter (at least 0.3 s) of each other
+        a, b = statistics.fmean(stub), statistics.fmean(px4)
+        return (a_lo <= b_hi and b_lo <= a_hi) or abs(a - b) <= max(0.3, 0.25 * max(a, b))
     if metric.kind == "rate":
         return 1 / 1.5 <= statistics.fmean(stub) / max(statistics.fmean(px4), 1e-9) <= 1.5
     return True
@@ -630,9 +633,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="PX4 SITL build folder with bin/px4 and etc/ (default: $COMPANION_PX4_DIR)")
     p.add_argument("--instance", type=int, default=0, help="PX4 instance number N (sysid N+1; its API link sends to 14540+N, 14549 for N > 9)")
     p.add_argument("--runs", type=int, default=1, help="fly this many rounds and report ranges (default 1)")
-    p.add_argument("--stub-args", action="append", default=None, metavar="ARGS",
-                   help="sitl options for a stub column, e.g. '--px4-like' (repeatable: one column each; "
-                        "default: one column with the stub's defaults)")
+    p.add_argument("--stub-args", action="append", default=[], metavar="ARGS",
+                   help="one more stub column flown with these sitl options, e.g. --stub-args=--px4-like "
+                        "(repeatable; the first column is always the stub's defaults)")
     p.add_argument("--table", action="store_true", help="also print a Markdown table (sitl/README.md's)")
     p.add_argument("--json", metavar="FILE", help="write every run's facts to FILE")
     p.add_argument("--verbose", action="store_true", help="say each step on stderr")
@@ -644,7 +647,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.px4:
         print("px4-vs-stub: no PX4 folder: give --px4 DIR or set COMPANION_PX4_DIR", file=sys.stderr)
         return 2
-    variants = [shlex.split(s) for s in (args.stub_args or [""])]
+    variants = [[]] + [shlex.split(s) for s in args.stub_args]
     results: list[list[dict]] = [[] for _ in range(len(variants) + 1)]
     for k in range(args.runs):
         print(f"round {k + 1} of {args.runs}", file=sys.stderr, flush=True)

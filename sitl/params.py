@@ -49,6 +49,10 @@ PX4_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("MPC_TKO_SPEED", 1.5, _F, "takeoff climb speed [m/s]", 1.0, 5.0),
     ParamDef("MPC_TKO_RAMP_T", 3.0, _F, "takeoff: time the climb speed takes to ramp up (timings: px4 only) [s]",
              0.1, 10.0),
+    ParamDef("MPC_LAND_ALT3", 1.0, _F, "landing: crawl below this height above ground (timings: px4 only) [m]",
+             0.0, 10.0),
+    ParamDef("MPC_LAND_CRWL", 0.3, _F, "landing: crawl speed below MPC_LAND_ALT3 (timings: px4 only) [m/s]",
+             0.1, 10.0),
     ParamDef("MPC_LAND_SPEED", 0.7, _F, "landing descent speed [m/s]", 0.6, 4.0),
     ParamDef("MPC_ACC_UP_MAX", 4.0, _F, "vertical acceleration limit [m/s^2]", 1.0, 15.0),
     ParamDef("EKF2_EV_CTRL", 0, _I, "external vision aiding bitmask: bit 0 horizontal position (1) makes "

@@ -7,7 +7,8 @@ table in ``sitl/README.md``). Each difference can be switched on, per vehicle
 
 - ``timings: px4``: PX4's pace: motors spool up for ``PX4_SPOOL_UP_S`` after arming, the
   takeoff climb speed ramps up over MPC_TKO_RAMP_T, the land detector needs
-  ``PX4_LAND_DETECT_S`` to declare a touchdown (auto-disarm counts from then), and after an
+  ``PX4_LAND_DETECT_S`` to declare a touchdown (auto-disarm counts from then), the landing
+  crawls the last MPC_LAND_ALT3 at MPC_LAND_CRWL (SIH has a distance sensor), and after an
   auto-disarm the mode reads the one before takeoff/landing again (PX4 shows OFFBOARD).
 - ``heartbeat_on_change: false``: no extra heartbeat on a mode or arming change: a change
   shows in the next 1 Hz heartbeat, up to a second later.
@@ -20,6 +21,9 @@ table in ``sitl/README.md``). Each difference can be switched on, per vehicle
 - ``streams: px4``: PX4's extra streams on the API link (HIGHRES_IMU, ATTITUDE_QUATERNION,
   ODOMETRY, ALTITUDE, ...), about twice the stub's messages and four times its bytes.
 
+``sitl --px4-like`` also gives every vehicle a first-order velocity lag of
+``PX4_VELOCITY_LAG_S`` unless ``--lag-s`` says otherwise (the dynamics, not the autopilot).
+
 The vehicle flies its estimate, as PX4 does: a position hold holds the estimate still, so
 with estimator noise the truth wanders by the error.
 """
@@ -29,10 +33,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-__all__ = ["AutopilotProfile", "PX4_LIKE", "PX4_SPOOL_UP_S", "PX4_LAND_DETECT_S"]
+__all__ = ["AutopilotProfile", "PX4_LIKE", "PX4_SPOOL_UP_S", "PX4_LAND_DETECT_S", "PX4_VELOCITY_LAG_S"]
 
 PX4_SPOOL_UP_S = 2.0       # SIH: armed -> thrust to climb (COM_SPOOLUP_TIME and the takeoff's idle)
-PX4_LAND_DETECT_S = 1.2    # touchdown -> land detector says landed (maybe-landed, then landed)
+PX4_LAND_DETECT_S = 1.5    # touchdown -> land detector says landed (maybe-landed, then landed)
+PX4_VELOCITY_LAG_S = 1.5   # --px4-like's first-order lag: SIH's answer to a velocity setpoint
 STUB_SPOOL_UP_S = 0.5
 
 

@@ -658,14 +658,14 @@ class Vehicle:
             return v
         if nav is NavState.LAND:
             v = self._towards(here, self.hold_target, cruise)
-            v[2] = -float(self.params["MPC_LAND_SPEED"])
+            v[2] = -self._land_speed()
             return v
         if nav is NavState.RTL:
             target = np.array([self.home[0], self.home[1], here[2]])
             if self.rtl_phase_land or float(np.hypot(*(target - here)[:2])) < 0.3:
                 self.rtl_phase_land = True
                 v = self._towards(here, target, cruise)
-                v[2] = -float(self.params["MPC_LAND_SPEED"])
+                v[2] = -self._land_speed()
                 return v
             return self._towards(here, target, cruise)
         if nav in (NavState.LOITER, NavState.POSCTL, NavState.ALTCTL):
@@ -675,6 +675,14 @@ class Vehicle:
         if nav is NavState.OFFBOARD:
             return self._offboard_velocity(here, now)
         return np.zeros(3)
+
+    def _land_speed(self) -> float:
+        """Descent speed: PX4 crawls the last MPC_LAND_ALT3 at MPC_LAND_CRWL when it has a
+        distance sensor, as SIH has (timings: px4); the stub lands at MPC_LAND_SPEED."""
+        above_ground = float(self.dyn.position[2] - self.ground_z)
+        if self.profile.px4_timings and above_ground < float(self.params["MPC_LAND_ALT3"]):
+            return float(self.params["MPC_LAND_CRWL"])
+        return float(self.params["MPC_LAND_SPEED"])
 
     def _takeoff_ramp(self, now: float) -> float:
         """Share of the takeoff climb speed allowed now: PX4 ramps it up over MPC_TKO_RAMP_T
