@@ -110,9 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--acks-to-sender", action="store_true",
                    help="COMMAND_ACK only to the address the command came from, not the GCS link too")
     x.add_argument("--gps-height-noise", type=_metres, default=None, metavar="M",
-                   help="EKF-like height error (std [m], wanders over ~10 s): the ground and home are not at z = 0")
+                   help="EKF-like height error (std [m], wanders over seconds): the ground and home are not at z = 0")
     x.add_argument("--ekf-position-noise", type=_metres, default=None, metavar="M",
-                   help="EKF-like horizontal position error (std [m], wanders over ~10 s)")
+                   help="EKF-like horizontal position error (std [m], wanders over seconds)")
     x.add_argument("--px4-streams", action="store_true",
                    help="PX4's extra API-link streams (HIGHRES_IMU, ODOMETRY, ATTITUDE_QUATERNION, ...)")
     n = p.add_argument_group("virtual OptiTrack (NatNet 4.1)")

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
+import json
 import math
 import os
 import select
@@ -36,7 +38,6 @@ import sys
 import tempfile
 import threading
 import time
-import json
 from collections import defaultdict
 from dataclasses import dataclass
 from typing import Callable
@@ -444,22 +445,14 @@ def _free_port() -> int:
 
 def _end(proc: subprocess.Popen) -> None:
     if proc.poll() is None:
-        with _suppress():
+        with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGTERM)
         try:
             proc.wait(5)
         except subprocess.TimeoutExpired:
-            with _suppress():
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(5)
-
-
-class _suppress:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return exc[0] is not None and issubclass(exc[0], ProcessLookupError)
 
 
 async def _fly(vehicle, verbose: bool) -> dict:

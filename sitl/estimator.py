@@ -21,7 +21,7 @@ import numpy as np
 
 __all__ = ["EstimatorError", "WANDER_TAU_S", "SMOOTH_TAU_S"]
 
-WANDER_TAU_S = 10.0
+WANDER_TAU_S = 5.0
 SMOOTH_TAU_S = 1.0
 
 

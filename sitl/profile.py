@@ -90,4 +90,4 @@ class AutopilotProfile:
 
 # ``--px4-like``: everything at once, noise as measured on PX4 v1.16 SIH (sitl/README.md).
 PX4_LIKE = AutopilotProfile(timings="px4", heartbeat_on_change=False, acks_to_sender=True,
-                            gps_height_noise_m=0.3, ekf_position_noise_m=0.1, streams="px4")
+                            gps_height_noise_m=0.3, ekf_position_noise_m=0.2, streams="px4")
