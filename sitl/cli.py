@@ -27,7 +27,7 @@ from .dynamics import MODELS, DynamicsSpec
 from .faults import KINDS, FaultError, send_fault
 from .layout import file_layout, row_layout, scenario_layout
 from .params import ParamTable
-from .profile import PX4_LIKE, PX4_VELOCITY_LAG_S, AutopilotProfile
+from .profile import PX4_LIKE, PX4_SPOOL_UP_S, PX4_VELOCITY_LAG_S, AutopilotProfile
 from .world import NatNetOptions, World, WorldOptions
 
 __all__ = ["main", "build_parser"]
@@ -103,7 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
                         f"(height {PX4_LIKE.gps_height_noise_m:g} m, horizontal {PX4_LIKE.ekf_position_noise_m:g} m), "
                         f"and a velocity lag of {PX4_VELOCITY_LAG_S:g} s unless --lag-s is given")
     x.add_argument("--px4-timings", action="store_true",
-                   help="PX4's pace: 2 s spool-up, takeoff speed ramp (MPC_TKO_RAMP_T), land detector delay, "
+                   help=f"PX4's pace: {PX4_SPOOL_UP_S:g} s spool-up, takeoff speed ramp (MPC_TKO_RAMP_T), "
+                        "landing crawl (MPC_LAND_ALT3, MPC_LAND_CRWL), land detector delay, "
                         "the mode from before the landing after an auto-disarm")
     x.add_argument("--no-heartbeat-on-change", action="store_true",
                    help="no extra heartbeat on a mode or arming change (PX4: the next 1 Hz one shows it)")

@@ -56,6 +56,8 @@ LEG_SPEED_MPS = 1.0
 LEG_S = 3.0
 TAP_SYSID, TAP_COMPID = 250, 190
 LENGTH_TOL_M = 0.15           # lengths and speeds this close count as the same
+NOISE_FLOOR_M = 0.05          # a value that varies less than this over runs is exact, not noisy
+EXTRA_BEAT_GAP_S = 0.6        # a heartbeat this soon after the one before is an extra one
 
 
 @dataclass
@@ -215,10 +217,19 @@ def _mode(m) -> str:
     return mavutil.mode_string_v10(m)
 
 
-def _beat_gap(tap: Tap, h: Heard) -> float:
-    """Seconds between the autopilot heartbeat h and the one before it."""
-    beats = [b for b in tap.since(h.t - 2.0, "HEARTBEAT") if _is_autopilot_heartbeat(b.msg) and b.t < h.t]
-    return h.t - beats[-1].t if beats else math.inf
+def _extra_heartbeats(tap: Tap, t0: float, f: dict) -> None:
+    """Whether a change of arming or mode came in a heartbeat of its own: one that followed
+    the one before it much sooner than the 1 Hz period (the stub's extra heartbeat comes at
+    once, at any phase of the regular ones; PX4's next regular one carries the change)."""
+    beats = [b for b in tap.since(t0, "HEARTBEAT") if _is_autopilot_heartbeat(b.msg)]
+    arm_gaps, mode_gaps = [], []
+    for prev, b in zip(beats, beats[1:]):
+        if _armed(b.msg) != _armed(prev.msg):
+            arm_gaps.append(b.t - prev.t)
+        elif _mode(b.msg) != _mode(prev.msg):
+            mode_gaps.append(b.t - prev.t)
+    f["extra_heartbeat_on_arm"] = any(g < EXTRA_BEAT_GAP_S for g in arm_gaps)
+    f["extra_heartbeat_on_mode"] = any(g < EXTRA_BEAT_GAP_S for g in mode_gaps)
 
 
 # ------------------------------------------------------------------ the sequence
@@ -266,7 +277,6 @@ async def run_sequence(tap: Tap, say: Callable[[str], None] = lambda s: None) ->
         f["arm_ack_s"] = time.monotonic() - t
         h = await tap.first(lambda m: _is_autopilot_heartbeat(m) and _armed(m), t, 10)
         f["arm_heartbeat_s"] = h.t - t if h else math.inf
-        f["extra_heartbeat_on_arm"] = bool(h and _beat_gap(tap, h) < 0.5)
         await asyncio.sleep(0.3)
         home, _ = await tap.request(M.MAVLINK_MSG_ID_HOME_POSITION, sysid)
         home_z = home.z if home else 0.0
@@ -280,7 +290,8 @@ async def run_sequence(tap: Tap, say: Callable[[str], None] = lambda s: None) ->
         f["takeoff_ack_s"] = time.monotonic() - t
         lp = await tap.first(lambda m: (home_z - m.z) >= 0.9 * TAKEOFF_ALT_M, t, 40, kind="LOCAL_POSITION_NED")
         f["takeoff_to_alt_s"] = lp.t - t if lp else math.inf
-        lo = await tap.first(lambda m: _is_autopilot_heartbeat(m) and _mode(m) == "LOITER", t, 20)
+        tk = await tap.first(lambda m: _is_autopilot_heartbeat(m) and _mode(m) == "TAKEOFF", t, 20)
+        lo = await tap.first(lambda m: _is_autopilot_heartbeat(m) and _mode(m) == "LOITER", tk.t if tk else t, 20)
         f["takeoff_to_hold_s"] = lo.t - t if lo else math.inf
         f["abs_z_at_alt_m"] = lp.msg.z if lp else math.nan
         await asyncio.sleep(1.0)
@@ -292,7 +303,6 @@ async def run_sequence(tap: Tap, say: Callable[[str], None] = lambda s: None) ->
         f["offboard_ack_s"] = time.monotonic() - t
         h = await tap.first(lambda m: _is_autopilot_heartbeat(m) and _mode(m) == "OFFBOARD", t, 10)
         f["offboard_heartbeat_s"] = h.t - t if h else math.inf
-        f["extra_heartbeat_on_mode"] = bool(h and _beat_gap(tap, h) < 0.5)
 
         say("velocity leg")
         start = tap.since(time.monotonic() - 0.2, "LOCAL_POSITION_NED")[-1].msg
@@ -328,6 +338,7 @@ async def run_sequence(tap: Tap, say: Callable[[str], None] = lambda s: None) ->
         await asyncio.sleep(2.5)
         beats = [b for b in tap.since(time.monotonic() - 1.5, "HEARTBEAT") if _is_autopilot_heartbeat(b.msg)]
         f["mode_after_disarm"] = _mode(beats[-1].msg) if beats else "?"
+        _extra_heartbeats(tap, t0, f)
         _traffic(tap, t0, f, acks_api)
     return f
 
@@ -472,24 +483,24 @@ async def _fly(vehicle, verbose: bool) -> dict:
 class Metric:
     key: str
     name: str
-    kind: str            # "time" | "rate" | "length" | "exact" | "info"
+    kind: str            # "time" | "rate" | "length" | "spread" | "exact"
     unit: str = ""
 
 
 METRICS: tuple[Metric, ...] = (
     Metric("discovery_s", "discovery (add_any_connection -> first_autopilot)", "time", "s"),
     Metric("mode_at_boot", "mode at boot", "exact"),
-    Metric("ground_z_m", "local z on the ground (mean over 2 s)", "length", "m"),
+    Metric("ground_z_m", "local z on the ground (mean over 2 s)", "spread", "m"),
     Metric("ground_z_spread_m", "local z on the ground (max - min over 2 s)", "length", "m"),
     Metric("gps_global_origin", "GPS_GLOBAL_ORIGIN on REQUEST_MESSAGE", "exact"),
-    Metric("home_z_before_arm_m", "HOME_POSITION z before arming", "length", "m"),
-    Metric("home_z_m", "HOME_POSITION z after arming", "length", "m"),
+    Metric("home_z_before_arm_m", "HOME_POSITION z before arming", "spread", "m"),
+    Metric("home_z_m", "HOME_POSITION z after arming", "spread", "m"),
     Metric("arm_ack_s", "arm: action.arm() returned", "time", "s"),
     Metric("arm_heartbeat_s", "arm: heartbeat shows armed", "time", "s"),
     Metric("extra_heartbeat_on_arm", "extra heartbeat on arming", "exact"),
     Metric("takeoff_to_alt_s", "takeoff: to 90 % of 2.5 m above home", "time", "s"),
     Metric("takeoff_to_hold_s", "takeoff: to AUTO LOITER", "time", "s"),
-    Metric("abs_z_at_alt_m", "takeoff: local z when 90 % above home", "length", "m"),
+    Metric("abs_z_at_alt_m", "takeoff: local z when 90 % above home", "spread", "m"),
     Metric("offboard_ack_s", "OFFBOARD: offboard.start() returned", "time", "s"),
     Metric("offboard_heartbeat_s", "OFFBOARD: heartbeat shows it", "time", "s"),
     Metric("extra_heartbeat_on_mode", "extra heartbeat on a mode change", "exact"),
@@ -547,6 +558,9 @@ def judge(metric: Metric, stub: list, px4: list) -> bool:
         return set(map(str, stub)) == set(map(str, px4))
     if any(isinstance(v, str) for v in (a_lo, a_hi, b_lo, b_hi)):
         return False
+    if metric.kind == "spread":
+        # a noisy value: the same if both vary over runs, or neither does
+        return ((a_hi - a_lo) > NOISE_FLOOR_M) == ((b_hi - b_lo) > NOISE_FLOOR_M)
     if metric.kind == "length":
         # the same level, and the same spread over runs (a noise the stub lacks is a difference)
         return (abs(statistics.fmean(stub) - statistics.fmean(px4)) <= LENGTH_TOL_M

@@ -35,7 +35,7 @@ from dataclasses import dataclass, fields
 
 __all__ = ["AutopilotProfile", "PX4_LIKE", "PX4_SPOOL_UP_S", "PX4_LAND_DETECT_S", "PX4_VELOCITY_LAG_S"]
 
-PX4_SPOOL_UP_S = 2.0       # SIH: armed -> thrust to climb (COM_SPOOLUP_TIME and the takeoff's idle)
+PX4_SPOOL_UP_S = 3.0       # SIH: armed -> climbing (COM_SPOOLUP_TIME, the takeoff idle and thrust build-up)
 PX4_LAND_DETECT_S = 1.5    # touchdown -> land detector says landed (maybe-landed, then landed)
 PX4_VELOCITY_LAG_S = 1.5   # --px4-like's first-order lag: SIH's answer to a velocity setpoint
 STUB_SPOOL_UP_S = 0.5
