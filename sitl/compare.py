@@ -597,9 +597,10 @@ def format_lines(columns: list[tuple[str, list[dict]]]) -> list[str]:
     return out
 
 
-def format_table(columns: list[tuple[str, list[dict]]], runs: int) -> list[str]:
+def format_table(columns: list[tuple[str, list[dict]]]) -> list[str]:
     """A Markdown table: one row per fact, one column per vehicle kind (PX4 last)."""
-    head = ["fact"] + [f"{label} ({runs} runs)" for label, _ in columns] + ["same as PX4?"]
+    head = ["fact"] + [f"{label} ({sum('error' not in r for r in runs)} of {len(runs)} runs flown through)"
+                       for label, runs in columns] + ["same as PX4?"]
     out = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     b_runs = columns[-1][1]
     for m in METRICS:
@@ -645,12 +646,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "(repeatable; the first column is always the stub's defaults)")
     p.add_argument("--table", action="store_true", help="also print a Markdown table (sitl/README.md's)")
     p.add_argument("--json", metavar="FILE", help="write every run's facts to FILE")
+    p.add_argument("--load", metavar="FILE", action="append", default=[],
+                   help="fly nothing: print the differences (and --table) of runs saved with --json "
+                        "(repeatable: the runs of equal columns are pooled)")
     p.add_argument("--verbose", action="store_true", help="say each step on stderr")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.load:
+        return _print(_pooled(args.load), args)
     if not args.px4:
         print("px4-vs-stub: no PX4 folder: give --px4 DIR or set COMPANION_PX4_DIR", file=sys.stderr)
         return 2
@@ -662,15 +668,37 @@ def main(argv: list[str] | None = None) -> int:
             col.append(facts)
     labels = ["stub" + (f" {' '.join(v)}" if v else "") for v in variants] + ["PX4"]
     columns = list(zip(labels, results))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({label: runs for label, runs in columns}, fh, indent=1, default=_jsonable)
+    return _print(columns, args)
+
+
+def _jsonable(v):
+    return list(v) if isinstance(v, tuple) else str(v)
+
+
+def _pooled(files: list[str]) -> list[tuple[str, list[dict]]]:
+    """The runs of several --json files, column by column (PX4 last)."""
+    pooled: dict[str, list[dict]] = {}
+    for name in files:
+        with open(name) as fh:
+            for label, runs in json.load(fh).items():
+                pooled.setdefault(label, []).extend(
+                    {k: (math.inf if v == "inf" else v) for k, v in r.items()} for r in runs)
+    if "PX4" not in pooled:
+        raise SystemExit(f"px4-vs-stub: no PX4 column in {files}")
+    px4 = pooled.pop("PX4")
+    return [*pooled.items(), ("PX4", px4)]
+
+
+def _print(columns: list[tuple[str, list[dict]]], args) -> int:
     for line in format_lines(columns):
         print(line)
     if args.table:
         print()
-        for line in format_table(columns, args.runs):
+        for line in format_table(columns):
             print(line)
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({label: runs for label, runs in columns}, fh, indent=1, default=str)
     return 0
 
 
