@@ -774,9 +774,11 @@ class Vehicle:
             return
         took_off = self.touchdown_at > self.armed_at
         limit = float(self.params["COM_DISARM_LAND"] if took_off else self.params["COM_DISARM_PRFLT"])
+        if limit <= 0:
+            return                                   # PX4: never
         if took_off:
             limit += self.profile.land_detect_s     # PX4 counts from the land detector's verdict
-        if limit > 0 and now - self.touchdown_at >= limit:
+        if now - self.touchdown_at >= limit:
             self._disarm(now, "auto disarm on land" if took_off else "auto preflight disarming")
             if self.user_mode in (NavState.LAND, NavState.RTL, NavState.TAKEOFF):
                 # PX4 v1.16 shows the mode from before the takeoff or landing again (OFFBOARD
