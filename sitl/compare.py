@@ -55,7 +55,7 @@ TAKEOFF_ALT_M = 2.5           # MIS_TAKEOFF_ALT's default on both
 LEG_SPEED_MPS = 1.0
 LEG_S = 3.0
 TAP_SYSID, TAP_COMPID = 250, 190
-LENGTH_TOL_M = 0.15           # lengths and speeds this close count as the same
+LENGTH_TOL_M = 0.1            # lengths and speeds this close count as the same
 NOISE_FLOOR_M = 0.05          # a value that varies less than this over runs is exact, not noisy
 EXTRA_BEAT_GAP_S = 0.6        # a heartbeat this soon after the one before is an extra one
 
@@ -542,6 +542,8 @@ def describe(values: list, unit: str) -> str:
             f"{_fmt_one(lo, unit)}..{_fmt_one(hi, unit)}"
         return f"{text} {unit}".strip()
     distinct = list(dict.fromkeys(str(v) for v in values))
+    if len(distinct) > 2:
+        return f"{distinct[0]} (and {len(distinct) - 1} other answers)"
     return " / ".join(distinct)
 
 
@@ -568,9 +570,10 @@ def judge(metric: Metric, stub: list, px4: list) -> bool:
     if metric.kind == "time":
         if math.isinf(a_hi) or math.isinf(b_hi):
             return math.isinf(a_hi) == math.isinf(b_hi)
-        # overlapping ranges, or means within a quarter (at least 0.3 s) of each other
+        # means within a quarter (at least 0.3 s) of each other: a lucky run of PX4's must not
+        # make a stub that is always faster look the same
         a, b = statistics.fmean(stub), statistics.fmean(px4)
-        return (a_lo <= b_hi and b_lo <= a_hi) or abs(a - b) <= max(0.3, 0.25 * max(a, b))
+        return abs(a - b) <= max(0.3, 0.25 * max(a, b))
     if metric.kind == "rate":
         return 1 / 1.5 <= statistics.fmean(stub) / max(statistics.fmean(px4), 1e-9) <= 1.5
     return True
