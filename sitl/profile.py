@@ -19,7 +19,7 @@ table in ``sitl/README.md``). Each difference can be switched on, per vehicle
   decimetres off zero and home is not at z = 0 (:mod:`sitl.estimator`).
 - ``ekf_position_noise_m``: the same for the horizontal position.
 - ``streams: px4``: PX4's extra streams on the API link (HIGHRES_IMU, ATTITUDE_QUATERNION,
-  ODOMETRY, ALTITUDE, ...), about twice the stub's messages and four times its bytes.
+  ODOMETRY, ALTITUDE, ...): about PX4's message and byte rates (measured in sitl/README.md).
 
 ``sitl --px4-like`` also gives every vehicle a first-order velocity lag of
 ``PX4_VELOCITY_LAG_S`` unless ``--lag-s`` says otherwise (the dynamics, not the autopilot).
