@@ -401,10 +401,7 @@ class Px4:
     """One PX4 SIH instance from a PX4 SITL build folder (``bin/px4`` and ``etc/``)."""
 
     def __init__(self, px4_dir: str, instance: int) -> None:
-        exe = os.path.join(px4_dir, "bin", "px4")
-        etc = os.path.join(px4_dir, "etc")
-        if not (os.access(exe, os.X_OK) and os.path.isdir(etc)):
-            raise SystemExit(f"px4-vs-stub: {px4_dir!r} is not a PX4 SITL build folder (needs bin/px4 and etc/)")
+        exe, etc = px4_paths(px4_dir)
         self.workdir = tempfile.mkdtemp(prefix=f"px4-vs-stub-{instance}-")
         exe = _own_command_links(exe, self.workdir)
         env = {**os.environ, "PX4_SIM_MODEL": os.environ.get("PX4_SIM_MODEL", "sihsim_quadx"),
@@ -421,6 +418,15 @@ class Px4:
         _end(self.proc)
         self.log.close()
         shutil.rmtree(self.workdir, ignore_errors=True)
+
+
+def px4_paths(px4_dir: str) -> tuple[str, str]:
+    """(bin/px4, etc) of a PX4 SITL build folder; SystemExit naming what is missing."""
+    exe = os.path.join(px4_dir, "bin", "px4")
+    etc = os.path.join(px4_dir, "etc")
+    if not (os.access(exe, os.X_OK) and os.path.isdir(etc)):
+        raise SystemExit(f"px4-vs-stub: {px4_dir!r} is not a PX4 SITL build folder (needs bin/px4 and etc/)")
+    return exe, etc
 
 
 def px4_api_port(instance: int) -> int:
@@ -630,8 +636,11 @@ def format_table(columns: list[tuple[str, list[dict]]]) -> list[str]:
 # ------------------------------------------------------------------ entry
 
 async def _one_round(px4_dir: str, instance: int, stub_variants: list[list[str]], verbose: bool) -> list[dict]:
-    vehicles = [Stub(v) for v in stub_variants] + [Px4(px4_dir, instance)]
+    vehicles: list = []      # every one started is closed, whatever fails (PX4 last)
     try:
+        for args in stub_variants:
+            vehicles.append(Stub(args))
+        vehicles.append(Px4(px4_dir, instance))
         return list(await asyncio.gather(*(_fly(v, verbose) for v in vehicles)))
     finally:
         for v in vehicles:
@@ -663,6 +672,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.px4:
         print("px4-vs-stub: no PX4 folder: give --px4 DIR or set COMPANION_PX4_DIR", file=sys.stderr)
         return 2
+    px4_paths(args.px4)
     variants = [[]] + [shlex.split(s) for s in args.stub_args]
     results: list[list[dict]] = [[] for _ in range(len(variants) + 1)]
     for k in range(args.runs):
