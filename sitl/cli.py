@@ -27,7 +27,7 @@ from .dynamics import MODELS, DynamicsSpec
 from .faults import KINDS, FaultError, send_fault
 from .layout import file_layout, row_layout, scenario_layout
 from .params import ParamTable
-from .profile import PX4_LIKE, PX4_SPOOL_UP_S, PX4_VELOCITY_LAG_S, AutopilotProfile
+from .profile import PX4_LIKE, PX4_SPOOL_UP_S, AutopilotProfile
 from .world import NatNetOptions, World, WorldOptions
 
 __all__ = ["main", "build_parser"]
@@ -100,10 +100,10 @@ def build_parser() -> argparse.ArgumentParser:
                              "a vehicles file's 'autopilot:' keys override these per vehicle)")
     x.add_argument("--px4-like", action="store_true",
                    help="all of the below at once, with the noise measured on PX4 v1.16 SIH "
-                        f"(height {PX4_LIKE.gps_height_noise_m:g} m, horizontal {PX4_LIKE.ekf_position_noise_m:g} m), "
-                        f"and a velocity lag of {PX4_VELOCITY_LAG_S:g} s unless --lag-s is given")
+                        f"(height {PX4_LIKE.gps_height_noise_m:g} m, horizontal {PX4_LIKE.ekf_position_noise_m:g} m)")
     x.add_argument("--px4-timings", action="store_true",
-                   help=f"PX4's pace: {PX4_SPOOL_UP_S:g} s spool-up, takeoff speed ramp (MPC_TKO_RAMP_T), "
+                   help=f"PX4's pace: {PX4_SPOOL_UP_S:g} s spool-up, takeoff speed ramp (MPC_TKO_RAMP_T) and "
+                        "done within NAV_MC_ALT_RAD, SIH's slow answer to offboard velocity setpoints, "
                         "landing crawl (MPC_LAND_ALT3, MPC_LAND_CRWL), land detector delay, "
                         "the mode from before the landing after an auto-disarm")
     x.add_argument("--no-heartbeat-on-change", action="store_true",
@@ -201,8 +201,6 @@ def _layout(args):
         params.update(EKF2_EV_CTRL=1)
     given = {k: v for k, v in (("model", args.dynamics), ("lag_s", args.lag_s), ("delay_s", args.delay_s),
                                 ("sense_delay_s", args.sense_delay_s)) if v is not None}
-    if args.px4_like and "lag_s" not in given:
-        given["lag_s"] = PX4_VELOCITY_LAG_S   # as slow as SIH answers a velocity setpoint
     if "lag_s" in given and "model" not in given:
         given["model"] = "first_order"   # a lag means the first-order model
     dyn = DynamicsSpec(**{**given, "accel_limit": args.accel_limit, "noise_std": args.noise_std, "seed": args.seed})

@@ -293,6 +293,8 @@ async def run_sequence(tap: Tap, say: Callable[[str], None] = lambda s: None) ->
         tk = await tap.first(lambda m: _is_autopilot_heartbeat(m) and _mode(m) == "TAKEOFF", t, 20)
         lo = await tap.first(lambda m: _is_autopilot_heartbeat(m) and _mode(m) == "LOITER", tk.t if tk else t, 20)
         f["takeoff_to_hold_s"] = lo.t - t if lo else math.inf
+        at_hold = [h.msg.z for h in tap.since(t, "LOCAL_POSITION_NED") if lo and h.t <= lo.t]
+        f["height_at_hold_m"] = home_z - at_hold[-1] if at_hold else math.nan
         f["abs_z_at_alt_m"] = lp.msg.z if lp else math.nan
         await asyncio.sleep(1.0)
 
@@ -506,6 +508,7 @@ METRICS: tuple[Metric, ...] = (
     Metric("extra_heartbeat_on_arm", "extra heartbeat on arming", "exact"),
     Metric("takeoff_to_alt_s", "takeoff: to 90 % of 2.5 m above home", "time", "s"),
     Metric("takeoff_to_hold_s", "takeoff: to AUTO LOITER", "time", "s"),
+    Metric("height_at_hold_m", "takeoff: height above home at AUTO LOITER", "length", "m"),
     Metric("abs_z_at_alt_m", "takeoff: local z when 90 % above home", "spread", "m"),
     Metric("offboard_ack_s", "OFFBOARD: offboard.start() returned", "time", "s"),
     Metric("offboard_heartbeat_s", "OFFBOARD: heartbeat shows it", "time", "s"),

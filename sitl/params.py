@@ -49,6 +49,8 @@ PX4_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("MPC_TKO_SPEED", 1.5, _F, "takeoff climb speed [m/s]", 1.0, 5.0),
     ParamDef("MPC_TKO_RAMP_T", 3.0, _F, "takeoff: time the climb speed takes to ramp up (timings: px4 only) [s]",
              0.1, 10.0),
+    ParamDef("NAV_MC_ALT_RAD", 0.8, _F, "takeoff done this close to its altitude, then hold (timings: px4 only) [m]",
+             0.05, 200.0),
     ParamDef("MPC_LAND_ALT3", 1.0, _F, "landing: crawl below this height above ground (timings: px4 only) [m]",
              0.0, 10.0),
     ParamDef("MPC_LAND_CRWL", 0.3, _F, "landing: crawl speed below MPC_LAND_ALT3 (timings: px4 only) [m/s]",

@@ -6,7 +6,10 @@ table in ``sitl/README.md``). Each difference can be switched on, per vehicle
 (``autopilot:`` in a vehicles file) or for all (``sitl --px4-timings``, ``--px4-like``, ...):
 
 - ``timings: px4``: PX4's pace: motors spool up for ``PX4_SPOOL_UP_S`` after arming, the
-  takeoff climb speed ramps up over MPC_TKO_RAMP_T, the land detector needs
+  takeoff climb speed ramps up over MPC_TKO_RAMP_T and the takeoff is done within
+  NAV_MC_ALT_RAD of its altitude (the hold climbs the rest), an offboard velocity setpoint
+  is reached horizontally with a first-order lag of ``PX4_OFFBOARD_LAG_S`` (SIH answers
+  that slowly), the land detector needs
   ``PX4_LAND_DETECT_S`` to declare a touchdown (auto-disarm counts from then), the landing
   crawls the last MPC_LAND_ALT3 at MPC_LAND_CRWL (SIH has a distance sensor), and after an
   auto-disarm the mode reads the one before takeoff/landing again (PX4 shows OFFBOARD).
@@ -21,9 +24,6 @@ table in ``sitl/README.md``). Each difference can be switched on, per vehicle
 - ``streams: px4``: PX4's extra streams on the API link (HIGHRES_IMU, ATTITUDE_QUATERNION,
   ODOMETRY, ALTITUDE, ...): about PX4's message and byte rates (measured in sitl/README.md).
 
-``sitl --px4-like`` also gives every vehicle a first-order velocity lag of
-``PX4_VELOCITY_LAG_S`` unless ``--lag-s`` says otherwise (the dynamics, not the autopilot).
-
 The vehicle flies its estimate, as PX4 does: a position hold holds the estimate still, so
 with estimator noise the truth wanders by the error.
 """
@@ -33,11 +33,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-__all__ = ["AutopilotProfile", "PX4_LIKE", "PX4_SPOOL_UP_S", "PX4_LAND_DETECT_S", "PX4_VELOCITY_LAG_S"]
+__all__ = ["AutopilotProfile", "PX4_LIKE", "PX4_SPOOL_UP_S", "PX4_LAND_DETECT_S", "PX4_OFFBOARD_LAG_S"]
 
 PX4_SPOOL_UP_S = 3.0       # SIH: armed -> climbing (COM_SPOOLUP_TIME, the takeoff idle and thrust build-up)
 PX4_LAND_DETECT_S = 1.5    # touchdown -> land detector says landed (maybe-landed, then landed)
-PX4_VELOCITY_LAG_S = 1.5   # --px4-like's first-order lag: SIH's answer to a velocity setpoint
+PX4_OFFBOARD_LAG_S = 1.5   # SIH's horizontal answer to an offboard velocity setpoint (first order)
 STUB_SPOOL_UP_S = 0.5
 
 

@@ -27,7 +27,7 @@ from companion import frames
 from .dynamics import Dynamics, DynamicsSpec, make_dynamics
 from .estimator import EstimatorError
 from .params import ParamTable, decode_value, encode_value
-from .profile import AutopilotProfile
+from .profile import PX4_OFFBOARD_LAG_S, AutopilotProfile
 from .px4 import ModeNotFlown, NavState, base_mode, custom_mode, nav_state_from_custom
 from .telemetry import GeoRef, TelemetryScheduler
 
@@ -44,6 +44,7 @@ FORCE_MAGIC = 21196          # ARM_DISARM param2 that skips checks (PX4 and MAVS
 HOLD_GAIN = 1.0              # position P gain [1/s] (PX4 MPC_XY_P 0.95, MPC_Z_P 1.0)
 TOUCHDOWN_TOL_M = 0.02
 LIFTOFF_MIN_UP_MPS = 0.05    # an upward command below this does not lift the vehicle off
+TAKEOFF_DONE_M = 0.1         # the fast stub's takeoff is done this close to its altitude
 GRAVITY = 9.81
 YAW_RATE_MAX = math.radians(60.0)  # PX4 MPC_YAWRAUTO_MAX is 45 deg/s; yaw is cosmetic here
 
@@ -121,6 +122,7 @@ class Vehicle:
         self.pitch = 0.0
         self.yaw_target: float | None = None
         self.v_cmd = np.zeros(3)
+        self.offboard_xy = np.zeros(2)        # offboard velocity as PX4 answers it (timings: px4)
         self.speed_override: float | None = None
         self.vision_at: float | None = None
         self.vision_offset = np.zeros(3)      # estimate - truth while vision is the source
@@ -608,6 +610,7 @@ class Vehicle:
         self.estimator.step(dt)
         self._update_nav_state(now)
         v_req = self._velocity_setpoint(now) if self.armed else np.zeros(3)
+        v_req = self._px4_offboard_answer(v_req, dt)
         lifting = bool(v_req[2] > LIFTOFF_MIN_UP_MPS) and now - self.armed_at >= self.profile.spool_up_s
         if self.on_ground and not lifting:
             self.v_cmd = np.zeros(3)          # on the ground and not climbing: pinned to the floor
@@ -650,7 +653,7 @@ class Vehicle:
                 return np.zeros(3)
             v = self._towards(here, np.array([self.hold_target[0], self.hold_target[1], self.takeoff_alt_z]), cruise)
             v[2] = min(v[2], float(self.params["MPC_TKO_SPEED"]) * self._takeoff_ramp(now))
-            if abs(self.takeoff_alt_z - here[2]) < 0.1:
+            if abs(self.takeoff_alt_z - here[2]) < self._takeoff_done_within_m():
                 # navigator: takeoff done -> hold (PX4 switches to AUTO_LOITER)
                 self.user_mode = NavState.LOITER
                 self._set_nav(NavState.LOITER, now)
@@ -683,6 +686,24 @@ class Vehicle:
         if self.profile.px4_timings and above_ground < float(self.params["MPC_LAND_ALT3"]):
             return float(self.params["MPC_LAND_CRWL"])
         return float(self.params["MPC_LAND_SPEED"])
+
+    def _px4_offboard_answer(self, v_req: np.ndarray, dt: float) -> np.ndarray:
+        """SIH answers an offboard velocity setpoint horizontally with a slow first-order lag
+        (timings: px4); outside OFFBOARD the lag follows the commanded velocity, so that it
+        starts from where the vehicle is."""
+        if not self.profile.px4_timings:
+            return v_req
+        if self.nav is not NavState.OFFBOARD:
+            self.offboard_xy = self.v_cmd[:2].copy()
+            return v_req
+        k = 1.0 - math.exp(-dt / PX4_OFFBOARD_LAG_S)
+        self.offboard_xy = self.offboard_xy + k * (np.nan_to_num(v_req[:2]) - self.offboard_xy)
+        return np.array([self.offboard_xy[0], self.offboard_xy[1], v_req[2]])
+
+    def _takeoff_done_within_m(self) -> float:
+        """PX4's navigator calls a takeoff done within NAV_MC_ALT_RAD of its altitude and the
+        hold climbs the rest (timings: px4); the fast stub gets there first."""
+        return float(self.params["NAV_MC_ALT_RAD"]) if self.profile.px4_timings else TAKEOFF_DONE_M
 
     def _takeoff_ramp(self, now: float) -> float:
         """Share of the takeoff climb speed allowed now: PX4 ramps it up over MPC_TKO_RAMP_T

@@ -199,7 +199,6 @@ def test_px4_streams_add_px4s_messages():
 def test_command_line_and_vehicles_file_choose_the_profile(tmp_path):
     layout = _layout(build_parser().parse_args(["--vehicles", "2", "--px4-like"]))
     assert all(v.autopilot == PX4_LIKE for v in layout.vehicles)
-    assert all(v.dynamics.lag_s == pytest.approx(1.5) for v in layout.vehicles)
     layout = _layout(build_parser().parse_args(["--vehicles", "1", "--px4-timings", "--gps-height-noise", "0.4",
                                                 "--no-heartbeat-on-change", "--acks-to-sender"]))
     ap = layout.vehicles[0].autopilot
@@ -246,3 +245,31 @@ def test_acks_to_sender_keeps_acknowledgements_off_the_gcs_link():
             finally:
                 api.close()
                 gcs.close()
+
+
+def test_px4_timings_finish_the_takeoff_within_nav_mc_alt_rad_and_answer_offboard_slowly():
+    def fly(**profile):
+        s = Sim(**profile)
+        assert s.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+        assert s.cmd(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 7) == M.MAV_RESULT_ACCEPTED
+        s.run_until(lambda: s.v.nav.name == "TAKEOFF", 1)        # it boots in AUTO LOITER
+        s.run_until(lambda: s.v.nav.name == "LOITER", 20)
+        height_at_hold = s.z_estimate() - float(s.v.home[2])
+        s.run_until(lambda: False, 4.0)
+        s.run_until(lambda: False, 0.5, each=stream_zero)
+        assert s.cmd(M.MAV_CMD_DO_SET_MODE, 1, 6, 0) == M.MAV_RESULT_ACCEPTED
+        speeds = []
+
+        def north(sim):
+            if round(sim.t * 100) % 5 == 0:
+                sim.v.handle(wire(M.MAVLink_set_position_target_local_ned_message(
+                    0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x9C7, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0)), sim.t)
+            speeds.append(sim.v.local_ned(sim.t)[1][0])
+        s.run_until(lambda: False, 3.0, each=north)
+        return height_at_hold, float(np.mean(speeds[len(speeds) // 2:]))
+
+    fast_height, fast_speed = fly()
+    px4_height, px4_speed = fly(timings="px4")
+    assert fast_height == pytest.approx(2.5, abs=0.1) and fast_speed > 0.95
+    assert px4_height == pytest.approx(2.5 - 0.8, abs=0.1)        # NAV_MC_ALT_RAD
+    assert 0.6 < px4_speed < 0.85                                   # PX4 SIH measured 0.6-0.8 m/s
