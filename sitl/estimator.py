@@ -9,8 +9,9 @@ horizontal position wanders the same way, by less.
 Each axis is a second-order Gauss-Markov process: a random walk pulled back to zero with
 time constant ``WANDER_TAU_S`` (an Ornstein-Uhlenbeck process), smoothed by a first-order
 filter of ``SMOOTH_TAU_S`` as the EKF smooths it. :attr:`offset` is the estimate minus the
-truth [m, world]; :attr:`rate` is its time derivative [m/s], which the estimate's velocity
-carries too, so a vehicle that holds its estimated velocity at zero lets its truth drift.
+truth [m, world]. The velocity estimate stays clean (the EKF has GPS velocity and the IMU
+for it): a position hold flies the estimate, so the truth sits off by the error, while a
+velocity setpoint flies the truth and the reported position wanders by the error.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 __all__ = ["EstimatorError", "WANDER_TAU_S", "SMOOTH_TAU_S"]
 
 WANDER_TAU_S = 5.0
-SMOOTH_TAU_S = 1.0
+SMOOTH_TAU_S = 2.0
 
 
 class EstimatorError:
@@ -38,7 +39,6 @@ class EstimatorError:
         self._rng = np.random.default_rng(seed)
         self._walk = self._rng.normal(0.0, 1.0, 3) * self.std      # start in the stationary spread
         self.offset = self._walk.copy()
-        self.rate = np.zeros(3)
 
     @property
     def active(self) -> bool:
@@ -50,6 +50,4 @@ class EstimatorError:
         a = math.exp(-dt / WANDER_TAU_S)
         self._walk = a * self._walk + self._walk_std * math.sqrt(1.0 - a * a) * self._rng.normal(0.0, 1.0, 3)
         b = math.exp(-dt / SMOOTH_TAU_S)
-        before = self.offset.copy()
         self.offset = self._walk + b * (self.offset - self._walk)
-        self.rate = (self.offset - before) / dt

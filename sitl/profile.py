@@ -25,7 +25,8 @@ table in ``sitl/README.md``). Each difference can be switched on, per vehicle
   ODOMETRY, ALTITUDE, ...): about PX4's message and byte rates (measured in sitl/README.md).
 
 The vehicle flies its estimate, as PX4 does: a position hold holds the estimate still, so
-with estimator noise the truth wanders by the error.
+with estimator noise the truth wanders by the error; a velocity setpoint with vz = 0 holds
+no height at all, and the reported height wanders.
 """
 
 from __future__ import annotations

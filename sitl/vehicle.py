@@ -163,14 +163,8 @@ class Vehicle:
     def local_ned(self, now: float) -> tuple[np.ndarray, np.ndarray]:
         """(position, velocity) in the shared world-aligned NED frame [m, m/s]."""
         p = frames.world_to_ned(self.estimated_position(now))
-        v = frames.world_velocity_to_ned(self.dyn.measured_velocity() + self._estimate_rate(now))
+        v = frames.world_velocity_to_ned(self.dyn.measured_velocity())
         return p, v
-
-    def _estimate_rate(self, now: float) -> np.ndarray:
-        """The estimate error's rate [m/s, world] when the GPS/EKF estimate is the source."""
-        if self.vision_is_position_source and self.vision_fresh(now):
-            return np.zeros(3)
-        return self.estimator.rate
 
     # ------------------------------------------------------------------ state helpers
 
@@ -616,8 +610,7 @@ class Vehicle:
             self.v_cmd = np.zeros(3)          # on the ground and not climbing: pinned to the floor
             v_sp = self.v_cmd.copy()
         else:
-            # the controller flies the estimate: its velocity (truth + error rate) follows v_cmd
-            v_sp = self._apply_limits(v_req, dt) - self._estimate_rate(now)
+            v_sp = self._apply_limits(v_req, dt)
         v_before = self.dyn.velocity.copy()
         self._physics(dt, v_sp, now, lifting)
         self._auto_disarm(now)

@@ -172,15 +172,17 @@ def test_takeoff_climbs_relative_to_a_noisy_home_and_the_truth_follows_the_estim
     assert truth == pytest.approx(est - float(s.v.estimator.offset[2]), abs=1e-9)
 
 
-def test_ekf_position_noise_moves_the_horizontal_estimate_and_its_velocity():
+def test_ekf_position_noise_moves_the_horizontal_estimate_not_its_velocity():
     s = Sim(seed=2, ekf_position_noise_m=0.2)
     s.take_off()
     s.run_until(lambda: False, 5.0)
     p, v = s.v.local_ned(s.t)
     off = s.v.estimator.offset
     assert abs(off[0]) + abs(off[1]) > 0.01 and off[2] == 0.0
+    truth = s.v.dyn.measured_position()
+    assert np.allclose(p[:2], [truth[0] + off[0], -(truth[1] + off[1])])
     truth_v = s.v.dyn.measured_velocity()
-    assert np.allclose(v[:2], [truth_v[0] + s.v.estimator.rate[0], -(truth_v[1] + s.v.estimator.rate[1])])
+    assert np.allclose(v[:2], [truth_v[0], -truth_v[1]])
 
 
 def test_px4_streams_add_px4s_messages():
