@@ -57,7 +57,9 @@ LEG_S = 3.0
 TAP_SYSID, TAP_COMPID = 250, 190
 LENGTH_TOL_M = 0.1            # lengths and speeds this close count as the same
 NOISE_FLOOR_M = 0.05          # a value that varies less than this over runs is exact, not noisy
-EXTRA_BEAT_GAP_S = 0.6        # a heartbeat this soon after the one before is an extra one
+EXTRA_BEAT_GAP_S = 0.4        # a heartbeat this soon after the one before is an extra one (a loaded
+                              # machine delays a regular one by less; the stub's extra ones come at
+                              # any phase, so one of a flight's changes comes this soon)
 
 
 @dataclass
@@ -228,8 +230,10 @@ def _extra_heartbeats(tap: Tap, t0: float, f: dict) -> None:
             arm_gaps.append(b.t - prev.t)
         elif _mode(b.msg) != _mode(prev.msg):
             mode_gaps.append(b.t - prev.t)
-    f["extra_heartbeat_on_arm"] = any(g < EXTRA_BEAT_GAP_S for g in arm_gaps)
-    f["extra_heartbeat_on_mode"] = any(g < EXTRA_BEAT_GAP_S for g in mode_gaps)
+    f["beat_gap_on_arm_s"] = min(arm_gaps, default=math.inf)
+    f["beat_gap_on_mode_s"] = min(mode_gaps, default=math.inf)
+    f["extra_heartbeat_on_arm"] = f["beat_gap_on_arm_s"] < EXTRA_BEAT_GAP_S
+    f["extra_heartbeat_on_mode"] = f["beat_gap_on_mode_s"] < EXTRA_BEAT_GAP_S
 
 
 # ------------------------------------------------------------------ the sequence
@@ -513,6 +517,7 @@ METRICS: tuple[Metric, ...] = (
     Metric("offboard_ack_s", "OFFBOARD: offboard.start() returned", "time", "s"),
     Metric("offboard_heartbeat_s", "OFFBOARD: heartbeat shows it", "time", "s"),
     Metric("extra_heartbeat_on_mode", "extra heartbeat on a mode change", "exact"),
+    Metric("beat_gap_on_mode_s", "shortest heartbeat gap at a mode change", "time", "s"),
     Metric("leg_90pct_s", "1 m/s north: time to 0.9 m/s", "time", "s"),
     Metric("leg_speed_mps", "1 m/s north: mean speed, 2nd half of 3 s", "length", "m/s"),
     Metric("leg_drift_m", "1 m/s north: max sideways drift", "length", "m"),
