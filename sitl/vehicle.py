@@ -605,7 +605,7 @@ class Vehicle:
         self._update_nav_state(now)
         v_req = self._velocity_setpoint(now) if self.armed else np.zeros(3)
         v_req = self._px4_offboard_answer(v_req, dt)
-        lifting = bool(v_req[2] > LIFTOFF_MIN_UP_MPS) and now - self.armed_at >= self.profile.spool_up_s
+        lifting = bool(v_req[2] > LIFTOFF_MIN_UP_MPS) and now >= self._spooled_up_at()
         if self.on_ground and not lifting:
             self.v_cmd = np.zeros(3)          # on the ground and not climbing: pinned to the floor
             v_sp = self.v_cmd.copy()
@@ -642,7 +642,7 @@ class Vehicle:
         nav = self.nav
         cruise = self.speed_override or float(self.params["MPC_XY_CRUISE"])
         if nav is NavState.TAKEOFF:
-            if self.armed and now - self.armed_at < self.profile.spool_up_s:
+            if self.armed and now < self._spooled_up_at():
                 return np.zeros(3)
             v = self._towards(here, np.array([self.hold_target[0], self.hold_target[1], self.takeoff_alt_z]), cruise)
             v[2] = min(v[2], float(self.params["MPC_TKO_SPEED"]) * self._takeoff_ramp(now))
@@ -698,12 +698,20 @@ class Vehicle:
         hold climbs the rest (timings: px4); the fast stub gets there first."""
         return float(self.params["NAV_MC_ALT_RAD"]) if self.profile.px4_timings else TAKEOFF_DONE_M
 
+    def _spooled_up_at(self) -> float:
+        """When the motors can lift the vehicle: spool_up_s after arming; with PX4's timings
+        after the takeoff command too (PX4's takeoff spools up and ramps from there)."""
+        start = self.armed_at
+        if self.profile.px4_timings and self.nav is NavState.TAKEOFF:
+            start = max(start, self.takeoff_started_at)
+        return start + self.profile.spool_up_s
+
     def _takeoff_ramp(self, now: float) -> float:
         """Share of the takeoff climb speed allowed now: PX4 ramps it up over MPC_TKO_RAMP_T
         from the moment the motors could lift (timings: px4); the stub climbs at once."""
         if not self.profile.px4_timings:
             return 1.0
-        start = max(self.takeoff_started_at, self.armed_at + self.profile.spool_up_s)
+        start = self._spooled_up_at()
         return min(1.0, max(0.1, (now - start) / float(self.params["MPC_TKO_RAMP_T"])))
 
     def _offboard_velocity(self, here: np.ndarray, now: float) -> np.ndarray:
