@@ -102,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="all of the below at once, with the noise measured on PX4 v1.16 SIH "
                         f"(height {PX4_LIKE.gps_height_noise_m:g} m, horizontal {PX4_LIKE.ekf_position_noise_m:g} m)")
     x.add_argument("--px4-timings", action="store_true",
-                   help=f"PX4's pace: {PX4_SPOOL_UP_S:g} s spool-up, takeoff speed ramp (MPC_TKO_RAMP_T) and "
+                   help=f"PX4's pace: {PX4_SPOOL_UP_S:g} s spool-up (after arming and the takeoff command), takeoff speed ramp (MPC_TKO_RAMP_T) and "
                         "done within NAV_MC_ALT_RAD, SIH's slow answer to offboard velocity setpoints, "
                         "landing crawl (MPC_LAND_ALT3, MPC_LAND_CRWL), land detector delay, "
                         "the mode from before the landing after an auto-disarm")

@@ -5,13 +5,13 @@ PX4 v1.16 SIH differs where an agent can notice (``scripts/px4-vs-stub`` measure
 table in ``sitl/README.md``). Each difference can be switched on, per vehicle
 (``autopilot:`` in a vehicles file) or for all (``sitl --px4-timings``, ``--px4-like``, ...):
 
-- ``timings: px4``: PX4's pace: motors spool up for ``PX4_SPOOL_UP_S`` after arming, the
-  takeoff climb speed ramps up over MPC_TKO_RAMP_T and the takeoff is done within
-  NAV_MC_ALT_RAD of its altitude (the hold climbs the rest), an offboard velocity setpoint
-  is reached horizontally with a first-order lag of ``PX4_OFFBOARD_LAG_S`` (SIH answers
-  that slowly), the land detector needs
-  ``PX4_LAND_DETECT_S`` to declare a touchdown (auto-disarm counts from then), the landing
-  crawls the last MPC_LAND_ALT3 at MPC_LAND_CRWL (SIH has a distance sensor), and after an
+- ``timings: px4``: PX4's pace: motors spool up for ``PX4_SPOOL_UP_S`` after arming and
+  after the takeoff command; the takeoff climb speed ramps up over MPC_TKO_RAMP_T and the
+  takeoff is done within NAV_MC_ALT_RAD of its altitude (the hold climbs the rest); an
+  offboard velocity setpoint is reached horizontally with a first-order lag of
+  ``PX4_OFFBOARD_LAG_S`` (SIH answers that slowly); the landing crawls the last
+  MPC_LAND_ALT3 at MPC_LAND_CRWL (SIH has a distance sensor); the land detector needs
+  ``PX4_LAND_DETECT_S`` to declare a touchdown (auto-disarm counts from then); after an
   auto-disarm the mode reads the one before takeoff/landing again (PX4 shows OFFBOARD).
 - ``heartbeat_on_change: false``: no extra heartbeat on a mode or arming change: a change
   shows in the next 1 Hz heartbeat, up to a second later.
