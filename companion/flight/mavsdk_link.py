@@ -74,6 +74,10 @@ class FlightError(RuntimeError):
     """A flight step failed (connect, arm, takeoff, offboard, land): the message says which."""
 
 
+class _DisarmedOnTheGround(Exception):
+    """The autopilot disarmed before the takeoff left the ground (worth one more try)."""
+
+
 @dataclass
 class Telemetry:
     """Latest telemetry, each with its local receive time [s, time.monotonic()].
@@ -346,31 +350,46 @@ class MavsdkFlight:
 
         Setting the altitude is a parameter transfer that a busy link can make slow; PX4 disarms
         a vehicle left armed on the ground for COM_DISARM_PRFLT meanwhile. That is our doing
-        (we armed it moments ago), so it is armed again once; a vehicle that disarms while
-        climbing, or again, fails the takeoff at once rather than at the timeout."""
+        (we armed it moments ago), so a vehicle that disarms before it left the ground is armed
+        and sent off again, once; a vehicle that disarms while climbing, or a second time, fails
+        the takeoff at once rather than at the timeout."""
+        self.altitude_m = float(altitude_m)
         try:
-            self.altitude_m = float(altitude_m)
             await self._action.set_takeoff_altitude(float(altitude_m))
-            if not self.telemetry.armed:
-                log.warning("the autopilot disarmed while the takeoff altitude was set (preflight "
-                            "auto-disarm): arming again")
-                await self.arm()
-            self.telemetry.seen_takeoff_mode = False
-            await self._action.takeoff()
-        except FlightError:
-            raise
         except Exception as e:
             raise FlightError(f"takeoff refused: {e}") from e
+        for attempt in (1, 2):
+            try:
+                if not self.telemetry.armed:
+                    log.warning("the autopilot disarmed on the ground before the takeoff began "
+                                "(preflight auto-disarm): arming again")
+                    await self.arm()
+                self.telemetry.seen_takeoff_mode = False
+                await self._action.takeoff()
+            except FlightError:
+                raise
+            except Exception as e:
+                raise FlightError(f"takeoff refused: {e}") from e
+            try:
+                await self._wait_until(f"altitude {altitude_m:.2f} m above home",
+                                       lambda: self._high_enough(altitude_m), timeout_s)
+                return
+            except _DisarmedOnTheGround:
+                if attempt == 2:
+                    raise FlightError(f"the autopilot disarmed on the ground twice during takeoff "
+                                      f"(last text {self.telemetry.status_texts[-1:]})") from None
 
-        def high_enough() -> bool:
-            if takeoff_reached(self.telemetry, altitude_m):
-                return True
-            if not self.telemetry.armed:
-                raise FlightError(f"the autopilot disarmed during takeoff (mode {self.telemetry.flight_mode}, "
-                                  f"landed {self.telemetry.landed_state}; last text {self.telemetry.status_texts[-1:]})")
-            return False
-
-        await self._wait_until(f"altitude {altitude_m:.2f} m above home", high_enough, timeout_s)
+    def _high_enough(self, altitude_m: float) -> bool:
+        t = self.telemetry
+        if takeoff_reached(t, altitude_m):
+            return True
+        if not t.armed:
+            if t.landed_state == "ON_GROUND":
+                # the preflight auto-disarm won the race with the takeoff: it never left the ground
+                raise _DisarmedOnTheGround()
+            raise FlightError(f"the autopilot disarmed during takeoff (mode {t.flight_mode}, "
+                              f"landed {t.landed_state}; last text {t.status_texts[-1:]})")
+        return False
 
     # ------------------------------------------------------------------ offboard
 

@@ -45,16 +45,10 @@ def _measured(name: str, result, **extra) -> None:
            sitl_world=(result.notes.get("sitl_status_at_end") or {}).get("world"), **extra)
 
 
-# Known gaps, kept visible rather than hidden: on a shared 2-core machine the agents' loops
-# still stall for tenths of a second at load (the watchdog then zeroes the velocity, which this
-# test counts as a false failsafe), and with late vehicles the swarm does not always come to
-# rest within the mission. They run every time and report what they measured.
-KNOWN_GAP = pytest.mark.xfail(strict=False, reason="agent loops stall under load; see README known gaps")
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-@KNOWN_GAP
 def test_default_swarm_locates_with_vehicles_that_answer_late(tmp_path):
     require_stack()
     from companion.swarm.cli import run_swarm
@@ -70,7 +64,6 @@ def test_default_swarm_locates_with_vehicles_that_answer_late(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-@KNOWN_GAP
 def test_default_swarm_locates_on_a_busy_machine(tmp_path, cpu_hogs):
     require_stack()
     from companion.swarm.cli import run_swarm
