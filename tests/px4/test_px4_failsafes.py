@@ -2,7 +2,7 @@
 
 - offboard loss: the agent stops sending (its whole process is stopped, MAVSDK's re-sending
   thread with it); PX4 must leave OFFBOARD by itself, and take the setpoints back when they
-  return (what PX4 v1.16 does: our stub stays in POSCTL instead);
+  return (PX4 v1.16's fallback is not latched; the stub does the same);
 - link loss: the autopilot goes silent (the PX4 process is stopped); the agent must judge the
   link lost and stop commanding, and when PX4 is back, end the flight with a landing.
 
