@@ -24,6 +24,7 @@ from companion import frames
 from .faults import FaultState, parse_request
 from .layout import Layout
 from .natnet import NatNetServer, RigidBodyDef, RigidBodySample
+from .px4 import NavState
 from .vehicle import Vehicle
 
 __all__ = ["World", "WorldOptions", "NatNetOptions"]
@@ -199,10 +200,14 @@ class World:
         self.busy_s = 0.0      # time spent stepping and sending telemetry [s]
         self.busy_fraction = 0.0   # smoothed share of the wall clock spent so
         self.rate_scale = 1.0      # interval multiplier of unrequested streams (see run)
-        # The closest two airborne vehicles came, in truth (not as any agent reported it): the
-        # judge of agent collisions that no telemetry delay or stalled reporter can fool.
+        # The closest two vehicles came, in truth (not as any agent reported it): the judge of
+        # agent collisions that no telemetry delay or stalled reporter can fool. In the plane,
+        # between vehicles both flown in OFFBOARD (the law's 2-D world: the thesis' collision),
+        # and in space between any two airborne ones (takeoff and landing are at staggered
+        # altitudes, where a pass in the plane is not a collision).
         self.min_separation_m: float | None = None
         self.min_separation_pair: tuple[int, int] | None = None
+        self.min_separation_3d_m: float | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -292,18 +297,30 @@ class World:
             await asyncio.sleep(max(0.0, sim_t + dt - time.monotonic()))
 
     def _track_separation(self) -> None:
-        """Update the closest horizontal approach of two airborne vehicles (truth)."""
+        """Update the closest approaches (see ``min_separation_m``): in the plane of two vehicles
+        flown in OFFBOARD, in space of two airborne ones."""
         airborne = [i for i, (v, f) in enumerate(zip(self.vehicles, self.faults))
                     if not f.killed and v.dyn.position[2] > AIRBORNE_Z_M]
         if len(airborne) < 2:
             return
-        p = np.array([self.vehicles[i].dyn.position[:2] for i in airborne])
-        d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
-        d[np.diag_indices(len(p))] = np.inf
-        k = int(np.argmin(d))
+        p = np.array([self.vehicles[i].dyn.position for i in airborne])
+        diff = p[:, None, :] - p[None, :, :]
+        far = np.full(len(p), np.inf)
+        d3 = np.sqrt((diff * diff).sum(axis=-1))
+        d3[np.diag_indices(len(p))] = far
+        m3 = float(d3.min())
+        if self.min_separation_3d_m is None or m3 < self.min_separation_3d_m:
+            self.min_separation_3d_m = m3
+        flown = np.array([self.vehicles[i].nav is NavState.OFFBOARD for i in airborne])
+        if flown.sum() < 2:
+            return
+        d2 = np.hypot(diff[..., 0], diff[..., 1])
+        d2[~(flown[:, None] & flown[None, :])] = np.inf
+        d2[np.diag_indices(len(p))] = far
+        k = int(np.argmin(d2))
         a, b = divmod(k, len(p))
-        if self.min_separation_m is None or d[a, b] < self.min_separation_m:
-            self.min_separation_m = float(d[a, b])
+        if self.min_separation_m is None or d2[a, b] < self.min_separation_m:
+            self.min_separation_m = float(d2[a, b])
             self.min_separation_pair = (airborne[a], airborne[b])
 
     def _adapt_rates(self, busy_s: float, period_s: float) -> None:
@@ -407,7 +424,9 @@ class World:
                               "rate_scale": round(self.rate_scale, 2),
                               "min_separation_m": (None if self.min_separation_m is None
                                                    else round(self.min_separation_m, 4)),
-                              "min_separation_vehicles": self.min_separation_pair}}
+                              "min_separation_vehicles": self.min_separation_pair,
+                              "min_separation_3d_m": (None if self.min_separation_3d_m is None
+                                                      else round(self.min_separation_3d_m, 4))}}
         target = req["vehicle"]
         indices = range(len(self.vehicles)) if target == "all" else [target]
         for i in indices:

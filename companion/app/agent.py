@@ -579,7 +579,7 @@ class Agent:
         dt = now - self._status_t
         rate = (self.stats.ticks - self._status_ticks) / dt if dt > 0 else 0.0
         w = self._window
-        text = (f"{self.phase.value} (autopilot {self.flight.telemetry.flight_mode}): "
+        text = (f"{self.phase.value} (autopilot {getattr(self.flight.telemetry, 'flight_mode', None)}): "
                 f"loop {rate:.1f} Hz (ceiling {self.cfg.rate_hz:g}), "
                 f"{self.stats.overruns} overruns, {w.deadline_ticks} ticks without a new pose, "
                 f"max tick {self.stats.max_compute_s * 1e3:.1f} ms, "

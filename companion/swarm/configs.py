@@ -97,10 +97,10 @@ def default_altitude(index: int) -> float:
     return round(1.0 + 0.25 * index, 3)
 
 
-# A virtual swarm runs 1 + N processes on one machine: scheduling hiccups of 60-90 ms were
-# measured with six agents on two cores (the watchdog's default 3 periods at 50 Hz is 60 ms and
-# tripped). On a Pi with one agent the default stays; here the loop may be silent 0.25 s.
-VIRTUAL_WATCHDOG_S = 0.25
+# A virtual swarm runs 1 + N processes on one machine, beside whatever else runs there: its
+# loops are late by scheduling alone for tenths of a second, which is the machine's lateness,
+# not a hung loop. On a Pi with one agent the default stays; here the loop may be silent this long.
+VIRTUAL_WATCHDOG_S = 0.5
 
 
 def virtual_watchdog_periods(rate_hz: float) -> float:

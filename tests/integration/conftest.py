@@ -60,17 +60,21 @@ def report(name: str, **numbers) -> None:
 
 
 def truth_min_separation(result) -> float | None:
-    """The closest two airborne stub vehicles came, in truth [m] (None: the stub did not say)."""
+    """The closest two stub vehicles flown in OFFBOARD came in the plane, in truth [m] (None:
+    the stub did not say)."""
     world = (result.notes.get("sitl_status_at_end") or {}).get("world") or {}
     return world.get("min_separation_m")
 
 
 def assert_no_agent_collision(result, ctx: str) -> None:
-    """No two airborne vehicles closer than two agent radii, judged on the stub's truth."""
-    sep = truth_min_separation(result)
-    assert sep is not None, ("the stub reported no separation", ctx)
+    """No two vehicles closer than two agent radii, judged on the stub's truth: in the plane
+    while both fly the law (the thesis' collision), in space whenever both are airborne."""
+    world = (result.notes.get("sitl_status_at_end") or {}).get("world") or {}
     contact = 2.0 * result.scenario.agents.agent_radius
-    assert sep >= contact, (f"vehicles came {sep:.3f} m apart (contact at {contact:.2f} m)", ctx)
+    for key in ("min_separation_m", "min_separation_3d_m"):
+        sep = world.get(key)
+        assert sep is not None, (f"the stub reported no {key}", ctx)
+        assert sep >= contact, (f"{key}: vehicles came {sep:.3f} m apart (contact at {contact:.2f} m)", ctx)
 
 
 def failure_context(result) -> str:

@@ -222,7 +222,9 @@ def test_a_mixed_swarm_flies_px4_and_the_stub_and_reports_which_flew_what(px4_di
     assert summary["swarm"]["px4"][0]["pid"] == v["pid"] and summary["swarm"]["px4_dir"] == str(px4_dir)
     cfg = (tmp_path / "run" / "drones" / "agent-3.yaml").read_text()
     assert px4.agent_url(v["instance"]) in cfg and "origin:" in cfg
-    assert "origin:" not in (tmp_path / "run" / "drones" / "agent-1.yaml").read_text()
+    # the stub's agents carry the same world origin: the stub's georeference is the swarm's
+    stub_cfg = (tmp_path / "run" / "drones" / "agent-1.yaml").read_text()
+    assert "origin:" in stub_cfg and "udpin://127.0.0.1:" in stub_cfg
 
 
 def test_an_instance_number_another_px4_takes_first_is_replaced_by_a_free_one(px4_dir, tmp_path,

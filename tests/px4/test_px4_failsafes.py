@@ -4,7 +4,8 @@
   thread with it); PX4 must leave OFFBOARD by itself, and take the setpoints back when they
   return (PX4 v1.16's fallback is not latched; the stub does the same);
 - link loss: the autopilot goes silent (the PX4 process is stopped); the agent must judge the
-  link lost and stop commanding, and when PX4 is back, end the flight with a landing.
+  link lost, stop commanding and leave the vehicle to PX4, whose own failsafe takes over once
+  it runs again.
 
 PX4's modes are read on its GCS link by an independent client, not taken from the agent.
 """
@@ -72,7 +73,9 @@ def test_px4_holds_when_the_agent_stops_sending_and_gives_it_back_when_it_resume
         end_agent(agent)
 
 
-def test_the_agent_stops_commanding_when_px4_goes_silent_and_lands_when_it_is_back(px4, tmp_path):
+def test_the_agent_lets_go_when_px4_goes_silent_and_px4_takes_over_when_it_is_back(px4, tmp_path):
+    """A silent autopilot is not ours any more: the agent judges the link lost, stops
+    commanding and ends; the PX4 that comes back finds no setpoints and falls back by itself."""
     probe, agent, out = _fly_offboard(px4, tmp_path)
     try:
         px4.pause()
@@ -80,13 +83,20 @@ def test_the_agent_stops_commanding_when_px4_goes_silent_and_lands_when_it_is_ba
         try:
             line = out.wait_for("autopilot link lost", LINK_LOST_WITHIN_S + 5.0)
             judged_after = time.monotonic() - t_pause
+            out.wait_for("not commanding any more", 5)
+            agent.wait(30)
         finally:
             px4.resume()
+        t_back = time.monotonic()
         assert judged_after < LINK_LOST_WITHIN_S, f"link judged lost only after {judged_after:.1f} s"
         assert "failsafe: STOP" in out.text(), out.text()
-        out.wait_for("landed and disarmed", 90)
-        assert agent.wait(30) is not None
-        print(f"\nlink judged lost {judged_after:.2f} s after PX4 went silent: {line.strip()}")
+        while (probe.main_mode in (None, OFFBOARD_MAIN_MODE)
+               and time.monotonic() - t_back < PX4_LEAVES_OFFBOARD_WITHIN_S + 5.0):
+            time.sleep(0.05)
+        assert probe.main_mode not in (None, OFFBOARD_MAIN_MODE), \
+            f"PX4 still in OFFBOARD after it came back to no setpoints (modes {probe.modes})"
+        print(f"\nlink judged lost {judged_after:.2f} s after PX4 went silent ({line.strip()}); "
+              f"PX4 back: main mode {probe.main_mode} after {time.monotonic() - t_back:.2f} s")
     finally:
         probe.close()
         end_agent(agent)
