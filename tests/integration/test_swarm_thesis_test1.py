@@ -21,7 +21,7 @@ import pytest
 from companion.scenario import load_scenario
 from companion.swarm.trajectory import best_time_shift, centroid_path, path_distance
 
-from .conftest import assert_no_agent_collision, failure_context, report, require_stack, thesis_test1
+from .conftest import failure_context, report, require_stack, thesis_test1
 
 PATH_TOLERANCE_M = 0.35   # max distance from the simulator's centroid path [m] (measured 0.15-0.19)
 # At equal mission time (after the best shift) the SITL centroid lags or leads the simulated
@@ -56,7 +56,9 @@ def test_thesis_test1_six_agents_locate_the_target_like_the_simulator(tmp_path):
     ctx = failure_context(result)
     assert result.located, ctx
     assert not result.collision, ctx
-    assert_no_agent_collision(result, ctx)
+    # (no agent-collision check: chapter 2's law has no agent-to-agent avoidance, and its
+    # agents merge in the simulator too; the flown default with the safety suite is checked in
+    # test_swarm_load.py)
     assert result.exit_code == 0, ctx
     assert result.agent_exit_codes == {i: 0 for i in range(1, 7)}, ctx
     for aid in range(1, 7):  # every agent landed and disarmed (its own journal says so)
