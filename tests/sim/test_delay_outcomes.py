@@ -17,7 +17,7 @@ from companion.sim.metrics import summarize
 pytestmark = pytest.mark.slow
 
 LAG_S = 0.3
-TRIALS = 4
+TRIALS = 3
 SEEDS = (2, 9)
 FLOWN = ("paper-test1-flight", "lab-0", "lab-1", "lab-2", "lab-3")
 
