@@ -388,10 +388,10 @@ class Predictor:
             k <= 1 / max(dt, 2 e)                                                         (P4)
 
         with dt the tick period and e the model error (P5, or ``model_error_s`` while not
-        measuring). A sampled integrator loop of gain k
-        rings once k dt passes 1 (and diverges at 2), so a large swarm must not simply sum more
-        neighbours into the same step. And the dead time the predictor misjudges acts on the
-        loop as a plain delay: k e <= 1/2 keeps it well inside (M1)'s pi/2."""
+        measuring). A sampled integrator loop of gain k rings once k dt passes 1 (and diverges
+        at 2), so a large swarm must not simply sum more neighbours into the same step. And the
+        dead time the predictor misjudges acts on the loop as a plain delay: k e <= 1/2 keeps it
+        well inside (M1)'s pi/2."""
         dt = self.tick_period(now)
         deg = nb_mask.sum(axis=nb_mask.ndim - nbatch - 1)  # 0/1 counts: exact in any order
         k_span = beta * (deg + 1.0) * np.maximum(dt, 2.0 * self.model_error_s)

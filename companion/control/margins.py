@@ -21,8 +21,8 @@ for a > 1 (M2).
 
 With delay compensation the predictor removes the dead time it measures; these margins then
 bound what it does not: the error of its estimate and whatever the model leaves out. The
-compensated law caps the formation gain so that a misjudgement of ``model_error_s`` stays
-inside (M1) (delay.py, P4).
+compensated law caps the formation gain so that the predictor's own error, measured in
+flight (delay.py, P5), stays inside (M1) (P4).
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ class DelayMargins:
     relay: bool  # the gradient term is a relay near the target (always / selective above)
     compensated: bool  # the predictor removes the dead time it measures
     compensation_reach_s: float  # the largest dead time the predictor can measure [s]
-    model_error_s: float  # how far off the predictor may be with the formation loop stable [s]
+    model_error_s: float  # the predictor's error assumed until it is measured [s]
     alpha: float
     beta: float
 
@@ -132,9 +132,10 @@ class DelayMargins:
                        f"to {self.compensation_reach_s:.2f} s; the margins above bound what it "
                        "does not model")
             if self.model_error_s > 0.0:
-                out.append(f"a predictor off by up to {self.model_error_s:.2f} s leaves the formation "
-                           f"loop stable: its gain is capped at {0.5 / self.model_error_s:.1f} /s "
-                           "(compensation.model_error_s)")
+                out.append("the formation gain is capped so that its loop stays stable through the "
+                           "predictor's own error, measured in flight; until it is, that error is "
+                           f"taken as {self.model_error_s:.2f} s (compensation.model_error_s), a "
+                           f"cap of {0.5 / self.model_error_s:.1f} /s")
         else:
             out.append("delay compensation off: the law as printed, the margins above are the limit")
         return out
