@@ -8,8 +8,6 @@ import resource
 import subprocess
 import sys
 import time
-import textwrap
-from pathlib import Path
 
 import pytest
 
@@ -17,17 +15,7 @@ from companion.config import load_drone_config
 from companion.errors import ConfigError
 from companion.limits import MAX_FILE_BYTES
 
-REPO = Path(__file__).resolve().parents[2]
-SCENARIO = REPO / "configs" / "scenarios" / "paper-test1.yaml"
-GOOD = textwrap.dedent(f"""
-    agent: {{id: 1, slot: 0}}
-    swarm: {{name: test, members: [1, 2]}}
-    scenario: {SCENARIO}
-    autopilot: {{url: "udpin://127.0.0.1:14540", system_id: 1}}
-    pose: {{source: autopilot, origin: {{lat_deg: 47.397742, lon_deg: 8.545594}}}}
-    mesh: {{listen: ["tcp/127.0.0.1:7447"]}}
-    flight: {{altitude_m: 1.0}}
-    """)
+from tests.agent.test_config import GOOD  # the one valid config the config tests start from
 
 
 def _capped():
