@@ -23,7 +23,7 @@ import yaml
 
 from companion.config import DroneConfig, check_against_scenario, load_drone_config
 from companion.errors import ConfigError
-from companion.geo import LatLon
+from companion.geo import PX4_DEFAULT_HOME, LatLon
 from companion.limits import load_yaml, read_text
 from companion.scenario import Scenario, load_scenario
 from companion.swarm.ports import LOOPBACK, SwarmPorts
@@ -56,8 +56,9 @@ class AgentPlan:
     records_dir: Path
 
 
-# The SITL stub's world origin (sitl.telemetry.GeoRef): its vehicles' EKF origin is this point.
-STUB_WORLD_ORIGIN = LatLon(47.397742, 8.545594)
+# The SITL stub's world origin: its georeference (sitl.telemetry.GeoRef) is PX4 SITL's default
+# home, and its vehicles' EKF origin is that point.
+STUB_WORLD_ORIGIN = LatLon(*PX4_DEFAULT_HOME[:2])
 
 
 def resize_scenario(scenario: Scenario, agents: int | None, run_dir: Path) -> tuple[Scenario, Path]:
