@@ -26,3 +26,17 @@ class ConfigError(ValueError):
 
     def __str__(self) -> str:
         return f"{self.file}: {self.key}: {self.problem}"
+
+
+class ParamError(ValueError):
+    """A parameter value the control core or the schema refuses.
+
+    ``field``: the parameter's name where it is declared (a field of ``ControlParams`` or
+    ``SafetyParams``, or a dotted scenario key); ``problem``: what is wrong with it. A loader
+    names the file's key from ``field`` (the declaration carries the key), never from the text.
+    """
+
+    def __init__(self, field: str, problem: str) -> None:
+        self.field = field
+        self.problem = " ".join(str(problem).split())
+        super().__init__(f"{field} {self.problem}")

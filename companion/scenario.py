@@ -16,6 +16,7 @@ down; ``python -m companion.scenario --defaults`` prints them as YAML.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
 import os
@@ -26,7 +27,9 @@ from typing import Any, Callable, Iterable
 import numpy as np
 import yaml
 
-from companion.errors import ConfigError
+from companion.control import params as _params
+from companion.control.delay import CompensationParams
+from companion.errors import ConfigError, ParamError
 from companion.limits import (LIMITS, MAX_FILE_BYTES, Limit, YamlTooBig, load_yaml, read_text,
                               short)
 
@@ -34,24 +37,14 @@ Point = tuple[float, float]
 Matrix2 = tuple[tuple[float, float], tuple[float, float]]
 
 # ---------------------------------------------------------------------------------------------
-# Names accepted for enumerated keys. The control core owns the behaviour behind each name; the
-# lists are repeated here only so that a scenario can be validated before anything runs, and a
-# test checks that they agree with companion.control's registries.
-ALGORITHMS = (1, 2)
+# Names accepted for enumerated keys. The control core owns the behaviour behind each name and
+# declares the names of its own parameters; the others are the simulator's.
+ALGORITHMS = _params.ALGORITHMS
+NORMALISATIONS = _params.NORMALISATIONS
+BARRIERS = _params.BARRIERS  # Table 1, in the thesis' order
+SAFETY_VERSIONS = _params.SAFETY_VERSIONS  # 0 off, 1 scale toward zero (3.2.1), 2 repulsive (3.2.2)
 SIGNAL_KINDS = ("quadratic", "gaussian", "inverse_square")
 FORMATIONS = ("circle", "asymmetric4", "rotating_circle", "list")
-NORMALISATIONS = ("selective", "always", "never", "saturate")
-BARRIERS = (  # Table 1, in the thesis' order
-    "scaled_log",
-    "weakly_scaled_log",
-    "unscaled_log",
-    "scaled_inverse",
-    "weakly_scaled_inverse",
-    "unscaled_inverse",
-    "strongly_scaled_inverse",
-    "strongly_scaled_inverse_squared",
-)
-SAFETY_VERSIONS = (0, 1, 2)  # 0 off, 1 scale toward zero (3.2.1), 2 repulsive (3.2.2)
 COMM_GRAPHS = ("all_to_all", "range")
 PERTURB_TARGETS = ("agents", "target", "obstacles")
 REFERENCE_KINDS = ("ellipse",)
@@ -59,117 +52,186 @@ REFERENCE_KINDS = ("ellipse",)
 REQUIRED = object()  # marks a key without a default
 
 # ---------------------------------------------------------------------------------------------
-# THE defaults, in one place. A key that is absent from a file takes the value here.
+# THE schema: every scalar parameter a scenario sets, declared once with its default, unit,
+# bounds and key. The control and safety parameters are declared beside their fields in
+# companion.control.params; the rest (the swarm, the signal, dynamics, comms, compensation,
+# the run and its success) here. The loader checks each value against its declaration, the
+# defaults below and ``--defaults`` are read from it, and so is the docs table (``--table``).
+
+
+def _own(key: str, default: Any, kind: str | None = None, **declaration: Any) -> _params.Param:
+    if kind is None:
+        kind = ("boolean" if isinstance(default, bool) else
+                "integer" if isinstance(default, int) and default is not REQUIRED else
+                "choice" if "choices" in declaration else "number")
+    return _params.Param(key, kind, default, **declaration)
+
+
+def _compensation_default(name: str) -> Any:
+    """CompensationParams' own default: the predictor's defaults are written once, there."""
+    return next(f.default for f in dataclasses.fields(CompensationParams) if f.name == name)
+
+
+_SCENARIO_PARAMS = (
+    _own("signal.kind", "quadratic", choices=SIGNAL_KINDS,
+         doc="[4] J = -(r-r*)^T P (r-r*); gaussian / inverse_square for robustness"),
+    _own("signal.amplitude", 1.0, gt=0.0, limit="signal", doc="peak value (gaussian, inverse_square)"),
+    _own("signal.width_m", 1.0, unit="m", gt=0.0, limit="length_m",
+         doc="gaussian sigma / inverse-square softening length"),
+    _own("signal.noise_std", 0.0, min=0.0, limit="signal",
+         doc="additive measurement noise, standard deviation (thesis: none)"),
+    _own("obstacle_radius", 0.1, unit="m", min=0.0, limit="length_m",
+         doc="default physical radius of a point obstacle (collision metric)"),
+    _own("agents.count", REQUIRED, "integer", unit="agents", min=1, limit="agents"),
+    _own("agents.formation", "circle", choices=FORMATIONS,
+         doc="circle [15], asymmetric4 [16], rotating_circle [24], list (agents.offsets)"),
+    _own("agents.radius", 0.5, unit="m", min=0.0, limit="length_m", doc="A0 of [15]/[16]"),
+    _own("agents.agent_radius", 0.1, unit="m", min=0.0, limit="length_m",
+         doc="physical radius of a drone (collision metric)"),
+    _own("gains.formation_switching", _params.ControlParams.formation_switching == "hard",
+         doc="2.3.2: formation gain 0 while the agent avoids"),
+    _own("dynamics.lag_s", 0.0, unit="s", min=0.0, max=10.0,
+         doc="first-order velocity lag time constant"),
+    _own("dynamics.delay_s", 0.0, unit="s", min=0.0, max=10.0,
+         doc="transport delay of the command"),
+    _own("dynamics.sensing_delay_s", 0.0, unit="s", min=0.0, max=10.0,
+         doc="age of the pose the law sees (mocap, radio, telemetry)"),
+    _own("dynamics.jitter_s", 0.0, unit="s", min=0.0, max=10.0,
+         doc="each step both delays grow by a uniform draw of whole steps in [0, jitter_s]"),
+    _own("comms.graph", "all_to_all", choices=COMM_GRAPHS, doc="range needs comms.range_m"),
+    _own("comms.range_m", None, "number", unit="m", gt=0.0, limit="length_m", optional=True,
+         doc="communication range of graph: range"),
+    _own("comms.drop_rate", 0.0, min=0.0, lt=1.0,
+         doc="probability a neighbour's message is lost per step"),
+    _own("comms.delay_steps", 1, unit="steps", min=0, max=100,
+         doc="steps a neighbour's message takes: 1 (a distributed loop hears the previous "
+             "tick) or 0 (the thesis' idealised same-tick neighbours of chapter 2)"),
+    _own("compensation.enabled", _compensation_default("enabled"),
+         doc="predictor feedback (companion.control.delay); false: the thesis' law as printed"),
+    _own("compensation.prior_delay_s", _compensation_default("prior_delay_s"), unit="s",
+         min=0.0, max=10.0, doc="dead time assumed until it is measured, <= max_delay_s"),
+    _own("compensation.prior_lag_s", _compensation_default("prior_lag_s"), unit="s", min=0.0,
+         max=10.0, doc="velocity lag assumed until it is measured"),
+    _own("compensation.max_delay_s", _compensation_default("max_delay_s"), unit="s", gt=0.0,
+         max=10.0, doc="the largest dead time considered"),
+    _own("compensation.estimate", _compensation_default("estimate"),
+         doc="measure the dead time online from commanded vs measured velocity"),
+    _own("compensation.neighbour_horizon_s", _compensation_default("neighbour_horizon_s"),
+         unit="s", min=0.0, max=10.0, doc="longest extrapolation of a neighbour's position"),
+    _own("compensation.braking_decel", _compensation_default("braking_decel"), unit="m/s^2",
+         gt=0.0, limit="accel_mps2", doc="deceleration the airframe brakes with"),
+    _own("compensation.model_error_s", _compensation_default("model_error_s"), unit="s",
+         min=0.0, max=10.0, doc="how far off the predicted horizon is assumed until measured"),
+    _own("sim.dt", 0.02, unit="s", gt=0.0, doc="time step; duration / dt is bounded"),
+    _own("sim.duration", 60.0, unit="s", gt=0.0, doc="length of a trial"),
+    _own("sim.trials", 20, unit="trials", min=1, limit="trials", doc="Monte Carlo trials"),
+    _own("sim.perturbation", 0.1, unit="m", min=0.0, limit="length_m",
+         doc="half-width of the uniform perturbation of 2.5/3.6"),
+    _own("sim.seed", 1, min=0, doc="seed of the perturbations and the noise"),
+    _own("success.tolerance_m", None, "number", unit="m", gt=0.0, limit="length_m",
+         optional=True, doc="centroid-to-target tolerance; null: eps of [14]"),
+    _own("success.rest_speed", 0.05, unit="m/s", gt=0.0, limit="speed_mps",
+         doc="at rest: every agent slower than this over the last second"),
+)
+
+
+def _core_params() -> list[tuple[type, str, _params.Param]]:
+    """(class, field, declaration) of every control and safety field a scenario sets."""
+    return [(cls, name, p) for cls in (_params.ControlParams, _params.SafetyParams)
+            for name, p in _params.declared(cls).items() if p.key is not None]
+
+
+def _schema() -> dict[str, _params.Param]:
+    out: dict[str, _params.Param] = {}
+    for p in [p for _, _, p in _core_params()] + list(_SCENARIO_PARAMS):
+        if p.key in out:
+            raise RuntimeError(f"scenario key {p.key} is declared twice")
+        out[p.key] = p
+    return out
+
+
+SCHEMA: dict[str, _params.Param] = _schema()
+_CORE_FIELD_KEYS = {(cls, name): p.key for cls, name, p in _core_params()}
+
+
+def _d(key: str) -> Any:
+    """The declared default of a key (the one place it is written)."""
+    return SCHEMA[key].default
+
+
+# The layout of a scenario file, with every default. A key that is absent takes the value here;
+# the scalar ones are read from SCHEMA, the structured ones (points, lists, sections that may be
+# null) are written here.
 DEFAULTS: dict[str, Any] = {
     "name": REQUIRED,  # short identifier, used in reports
     "figure": None,  # which thesis figure the scenario stands for (free text)
     "description": "",
-    "algorithm": 2,  # 1 augmented signal shared (2.3), 2 local repulsion (2.4)
+    "algorithm": _d("algorithm"),
     "signal": {
-        "kind": "quadratic",  # [4] J = -(r-r*)^T P (r-r*); gaussian / inverse_square for robustness
+        "kind": _d("signal.kind"),
         "target": REQUIRED,  # r* [m, world]
         "P": [[1.0, 0.0], [0.0, 1.0]],  # symmetric positive definite (quadratic only)
-        "amplitude": 1.0,  # peak value (gaussian, inverse_square)
-        "width_m": 1.0,  # gaussian sigma / inverse-square softening length [m]
-        "noise_std": 0.0,  # additive measurement noise, standard deviation (thesis: none)
+        "amplitude": _d("signal.amplitude"),
+        "width_m": _d("signal.width_m"),
+        "noise_std": _d("signal.noise_std"),
     },
     "obstacles": [],  # [[x, y], ...] or [{at: [x, y], radius: r}, ...]
-    "obstacle_radius": 0.1,  # default physical radius of a point obstacle [m] (collision metric)
+    "obstacle_radius": _d("obstacle_radius"),
     "agents": {
         "count": REQUIRED,
-        "formation": "circle",  # circle [15] | asymmetric4 [16] | rotating_circle [24] | list
-        "radius": 0.5,  # A0 [m]
+        "formation": _d("agents.formation"),
+        "radius": _d("agents.radius"),
         "start": None,  # formation centroid at t=0 [m]; or `positions`, or `start_groups`
         "positions": None,  # one [x, y] per agent
         "start_groups": None,  # [{agents: [0, 1, 2], at: [x, y]}, ...]: sub-swarms (test 5)
         "offsets": None,  # formation: list -> one [x, y] per agent (relative positions F)
-        "agent_radius": 0.1,  # physical radius of a drone [m] (collision metric)
-        "omega": 0.0,  # rotating_circle: angular rate of [24] [rad/s]
-        "center": None,  # rotating_circle: go-to-point of 3.3 [m] (None: no such term)
-        "center_gain": 0.5,  # gain of that go-to-point term [1/s]
+        "agent_radius": _d("agents.agent_radius"),
+        "omega": _d("agents.omega"),
+        "center": _d("agents.center"),
+        "center_gain": _d("agents.center_gain"),
     },
     "gains": {
-        "alpha": 1.8,  # gradient gain of [9]/[13]
-        "beta": 5.0,  # formation gain of [9]/[13]
-        "formation_switching": True,  # 2.3.2: formation gain 0 while the agent avoids
+        "alpha": _d("gains.alpha"),
+        "beta": _d("gains.beta"),
+        "formation_switching": _d("gains.formation_switching"),
     },
-    "memory": 5,  # own past samples in the least squares (2.2.1; Table 2 "num saved")
-    "min_sample_spacing": 0.05,  # store a new own sample only after moving this far [m]
+    "memory": _d("memory"),
+    "min_sample_spacing": _d("min_sample_spacing"),
     "normalisation": {
-        # selective (2.2.2 as printed) by default. The continuous saturate g / max(|g|, t) rests
-        # better in the delay-free simulator (test 1, 1000 trials: 1000 vs 994 at rest; shape
-        # [16] in the lab: 10/10 vs 0/10), but near the target it is a position gain of
-        # 2 alpha / t (36 1/s at alpha 1.8): with a tick or two of telemetry and neighbour
-        # delay in flight the swarm rings and never rests (SITL, test 1: residual 0.45-1.06 m/s
-        # after 60-120 s, against located in 14-20 s with selective). Files with a small alpha
-        # (the lab, 0.5) choose saturate. selective | always | never | saturate
-        "strategy": "selective",
-        "threshold": 0.1,
+        "strategy": _d("normalisation.strategy"),
+        "threshold": _d("normalisation.threshold"),
     },
-    "avoidance": {
-        "kappa": 1.5,  # detection radius [m]
-        "h": 0.4,  # half-size of the virtual box [m]
-        "rho": 0.4,  # repulsion depth, in the squared-distance units of z [m^2]
-        "mu": 0.8,  # hysteresis of the jump map [12] (0 < mu < 1)
-        "barrier": "strongly_scaled_inverse_squared",  # Table 1
-        "signal_scaling": True,  # [17] (|J|+1)^2 factor, algorithm 1
-    },
-    "max_speed": 1.5,  # [m/s], Table 2 maxVel
+    "avoidance": {k: _d(f"avoidance.{k}") for k in
+                  ("kappa", "h", "rho", "mu", "barrier", "signal_scaling")},
+    "max_speed": _d("max_speed"),
     "boundary": None,  # {x: [lo, hi], y: [lo, hi]} room [m] (Table 5/6), or null
     "safety": {
-        "version": 0,  # 0 off (chapter 2), 1 (3.2.1), 2 (3.2.2)
+        "version": _d("safety.version"),
         "boundary": {
-            "radius_of_effect": 0.3,  # [m] scalar or {x: .., y: ..} (Table 6: 0.3; Table 5: 0.5)
-            "gain": 0.5,  # a of [20] (Table 7)
-            "safety_radius": 0.0,  # s of [20] (Table 7)
+            "radius_of_effect": _d("safety.boundary.radius_of_effect"),
+            "gain": _d("safety.boundary.gain"),
+            "safety_radius": _d("safety.boundary.safety_radius"),
             "agents": None,  # indices that apply boundary avoidance; None = all
         },
-        "noncollision": {
-            "danger_zone": 0.75,  # [m] (Table 7)
-            "safety_radius": 0.0,  # s [m] (Table 7)
-            "gain": 0.6,  # a of [23] (Table 7)
-        },
+        "noncollision": {k: _d(f"safety.noncollision.{k}") for k in
+                         ("danger_zone", "safety_radius", "gain")},
     },
-    "dynamics": {
-        "lag_s": 0.0,  # first-order velocity lag time constant [s]
-        "delay_s": 0.0,  # transport delay of the command [s] (thesis measured ~0.7)
-        "sensing_delay_s": 0.0,  # age of the pose the law sees [s] (mocap, radio, telemetry)
-        "jitter_s": 0.0,  # each step both delays grow by a uniform draw in [0, jitter_s] [s]
-    },
-    "comms": {
-        "graph": "all_to_all",  # all_to_all | range
-        "range_m": None,  # required for graph: range [m]
-        "drop_rate": 0.0,  # probability a neighbour's message is lost per step
-        # steps a neighbour's message takes: 1 (realistic: a distributed loop hears the previous
-        # tick) or 0 (the thesis' idealised same-tick neighbours of its chapter-2 figures)
-        "delay_steps": 1,
-    },
-    "compensation": {
-        # predictor feedback (companion.control.delay): formation, avoidance and safety act at
-        # the position each agent will have when its command takes effect. false: the thesis'
-        # law as printed
-        "enabled": True,
-        "prior_delay_s": 0.1,  # dead time assumed until it is measured [s]
-        "prior_lag_s": 0.2,  # velocity lag assumed until it is measured [s]
-        "max_delay_s": 1.5,  # the largest dead time considered [s]
-        "estimate": True,  # measure the dead time online from commanded vs measured velocity
-        "neighbour_horizon_s": 0.5,  # longest extrapolation of a neighbour's position [s]
-        "braking_decel": 2.0,  # deceleration the airframe brakes with [m/s^2]
-        "model_error_s": 0.05,  # how far off the predicted horizon is assumed until measured [s]
-    },
+    "dynamics": {k: _d(f"dynamics.{k}") for k in
+                 ("lag_s", "delay_s", "sensing_delay_s", "jitter_s")},
+    "comms": {k: _d(f"comms.{k}") for k in ("graph", "range_m", "drop_rate", "delay_steps")},
+    "compensation": {k: _d(f"compensation.{k}") for k in
+                     ("enabled", "prior_delay_s", "prior_lag_s", "max_delay_s", "estimate",
+                      "neighbour_horizon_s", "braking_decel", "model_error_s")},
     "reference": None,  # {kind: ellipse, ...}: follow a path instead of the gradient (3.2.1.3)
     "sim": {
-        "dt": 0.02,  # [s]
-        "duration": 60.0,  # [s]
-        "trials": 20,  # Monte Carlo trials
-        "perturbation": 0.1,  # half-width of the uniform perturbation of 2.5/3.6 [m]
+        "dt": _d("sim.dt"),
+        "duration": _d("sim.duration"),
+        "trials": _d("sim.trials"),
+        "perturbation": _d("sim.perturbation"),
         "perturb": ["agents", "target", "obstacles"],  # what the perturbation moves
-        "seed": 1,
+        "seed": _d("sim.seed"),
     },
-    "success": {
-        "tolerance_m": None,  # centroid-to-target tolerance [m]; None = eps of [14]
-        "rest_speed": 0.05,  # "at rest": every agent slower than this at the end [m/s]
-    },
+    "success": {k: _d(f"success.{k}") for k in ("tolerance_m", "rest_speed")},
 }
 
 REFERENCE_DEFAULTS: dict[str, Any] = {
@@ -179,6 +241,40 @@ REFERENCE_DEFAULTS: dict[str, Any] = {
     "period_s": 20.0,  # one lap [s]
     "gain": 1.0,  # position-tracking gain [1/s] (feed-forward velocity + gain * error)
 }
+
+
+# ---------------------------------------------------------------------------------------------
+# Eq 14 and the success tolerance, one rule for the simulator, the launcher and the agent.
+
+#: the tolerance [m] when the scenario gives none and eps of [14] is undefined (one agent, or a
+#: graph that is not connected); the loader warns when a file falls back to it
+FALLBACK_TOLERANCE_M = 0.5
+
+
+def convergence_radius_m(alpha: float, beta: float, graph: str, range_m: float | None,
+                         starts) -> float:
+    """[14] eps = 2 alpha sqrt(N) gbar / (beta lambda_2) [m], with gbar = 1 (the law follows the
+    normalised gradient) and lambda_2 of the communication graph's Laplacian: all-to-all, or
+    the range graph among ``starts`` (N, 2), the unperturbed start positions. Eq 14 is a
+    property of the swarm as designed (its gains and its graph), not of one trial's random
+    perturbation, and the unperturbed starts are what flies. Infinite when the graph is not
+    connected (lambda_2 = 0) or beta is 0."""
+    from companion.control.graph import (algebraic_connectivity, all_to_all,
+                                         convergence_radius, range_graph)
+
+    p = np.asarray(starts, dtype=float).reshape(-1, 2)
+    adj = all_to_all(len(p)) if graph == "all_to_all" else range_graph(p, range_m)
+    return float(convergence_radius(alpha, beta, len(p), algebraic_connectivity(adj), 1.0))
+
+
+def success_tolerance_m(tolerance_m: float | None, eps_m: float | None) -> float:
+    """The centroid-to-target tolerance that judges "located": success.tolerance_m when the
+    file gives it, else eps of [14], else (eps undefined) FALLBACK_TOLERANCE_M."""
+    if tolerance_m is not None:
+        return float(tolerance_m)
+    if eps_m is not None and math.isfinite(eps_m):
+        return float(eps_m)
+    return FALLBACK_TOLERANCE_M
 
 
 # ---------------------------------------------------------------------------------------------
@@ -417,6 +513,16 @@ class Scenario:
 
         return np.asarray([o.at for o in self.obstacles], dtype=float).reshape(-1, 2)
 
+    def eps_m(self) -> float:
+        """[14] for this scenario (:func:`convergence_radius_m`): its gains, its graph among
+        its unperturbed start positions [m]."""
+        return convergence_radius_m(self.gains.alpha, self.gains.beta, self.comms.graph,
+                                    self.comms.range_m, self.start_positions())
+
+    def success_tolerance(self) -> float:
+        """The tolerance [m] that judges "located" (:func:`success_tolerance_m`)."""
+        return success_tolerance_m(self.success.tolerance_m, self.eps_m())
+
     def control_params(self, algorithm: int | None = None, *, agent: int | None = None):
         """The control core's :class:`companion.control.ControlParams` for this scenario.
 
@@ -563,51 +669,23 @@ class _Parser:
         return out
 
     # -- scalars ------------------------------------------------------------------------------
-    def number(self, v: Any, key: str, *, min: float | None = None, gt: float | None = None,
-               max: float | Limit | None = None, lt: float | None = None, optional: bool = False,
-               limit: str | None = None) -> float | None:
-        if v is None and optional:
-            return None
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise self.fail(key, f"expected a number, got {_type_name(v)} {short(v)}")
+    def declared(self, section: dict[str, Any], key: str, *, name: str | None = None) -> Any:
+        """The value of ``key`` (its last part looked up in ``section``) checked against its
+        declaration in SCHEMA; ``name``: the key to report when it is a part of ``key``."""
+        return self.check(SCHEMA[key], section[key.rsplit(".", 1)[-1]], name or key)
+
+    def check(self, p: _params.Param, v: Any, key: str) -> Any:
         try:
-            x = float(v)
-        except OverflowError:  # an integer literal of hundreds of digits
-            raise self.fail(key, f"must be finite, got an integer of {len(str(v))} digits") from None
-        if not math.isfinite(x):
-            raise self.fail(key, f"must be finite, got {v!r}")
-        if limit is not None and abs(x) > LIMITS[limit].value:
-            raise self.fail(key, f"magnitude must be <= {LIMITS[limit].text()}, got {v!r}")
-        if min is not None and x < min:
-            raise self.fail(key, f"must be >= {min:g}, got {v!r}" + (
-                " (negative)" if min == 0 else ""))
-        if gt is not None and x <= gt:
-            raise self.fail(key, f"must be > {gt:g}, got {v!r}")
-        if max is not None and x > max:
-            raise self.fail(key, f"must be <= {max:g}, got {v!r}")
-        if lt is not None and x >= lt:
-            raise self.fail(key, f"must be < {lt:g}, got {v!r}")
-        return x
+            return p.check(v, key)
+        except ParamError as exc:
+            raise self.fail(key, exc.problem) from None
 
-    def integer(self, v: Any, key: str, *, min: int | None = None, max: int | None = None,
-                limit: str | None = None) -> int:
-        if isinstance(v, bool) or not isinstance(v, int):
-            if isinstance(v, float) and v.is_integer():
-                v = int(v)
-            else:
-                raise self.fail(key, f"expected an integer, got {_type_name(v)} {short(v)}")
-        if min is not None and v < min:
-            raise self.fail(key, f"must be >= {min}, got {short(v)}")
-        if limit is not None and v > LIMITS[limit].value:
-            raise self.fail(key, f"must be <= {LIMITS[limit].text()}, got {short(v)}")
-        if max is not None and v > max:
-            raise self.fail(key, f"must be <= {max}, got {short(v)}")
-        return v
+    def number(self, v: Any, key: str, *, optional: bool = False, **bounds: Any) -> float | None:
+        """A number with the bounds of a structured value (a coordinate, an index, a size)."""
+        return self.check(_params.Param(key, "number", None, optional=optional, **bounds), v, key)
 
-    def boolean(self, v: Any, key: str) -> bool:
-        if not isinstance(v, bool):
-            raise self.fail(key, f"expected true or false, got {_type_name(v)} {short(v)}")
-        return v
+    def integer(self, v: Any, key: str, **bounds: Any) -> int:
+        return self.check(_params.Param(key, "integer", 0, **bounds), v, key)
 
     def string(self, v: Any, key: str) -> str:
         if not isinstance(v, str) or not v.strip():
@@ -618,13 +696,7 @@ class _Parser:
 
     def choice(self, v: Any, key: str, names: Iterable[Any]) -> Any:
         names = tuple(names)
-        if v in names and not isinstance(v, bool):
-            return v
-        listed = ", ".join(str(n) for n in names)
-        close = difflib.get_close_matches(v, [str(n) for n in names], n=1, cutoff=0.6) \
-            if isinstance(v, str) and len(v) < 100 else []
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise self.fail(key, f"unknown value {short(v)}{hint}; choose one of: {listed}")
+        return self.check(_params.Param(key, "choice", names[0], choices=names), v, key)
 
     def point(self, v: Any, key: str) -> Point:
         if not isinstance(v, (list, tuple)) or len(v) != 2:
@@ -668,19 +740,17 @@ class _Parser:
         if len(description) > LIMITS["text_chars"].value:
             raise self.fail("description", f"{len(description)} characters, more than "
                                            f"{LIMITS['text_chars'].text()}")
-        algorithm = self.choice(d["algorithm"], "algorithm", ALGORITHMS)
+        algorithm = self.declared(d, "algorithm")
         signal = self.signal(d["signal"])
-        obstacle_radius = self.number(d["obstacle_radius"], "obstacle_radius", min=0.0,
-                                      limit="length_m")
+        obstacle_radius = self.declared(d, "obstacle_radius")
         obstacles = self.obstacles(d["obstacles"], obstacle_radius)
         agents = self.agents(d["agents"])
         gains = self.gains(d["gains"])
-        memory = self.integer(d["memory"], "memory", min=0, limit="memory")
-        spacing = self.number(d["min_sample_spacing"], "min_sample_spacing", min=0.0,
-                              limit="length_m")
+        memory = self.declared(d, "memory")
+        spacing = self.declared(d, "min_sample_spacing")
         norm = self.normalisation(d["normalisation"])
         avoidance = self.avoidance(d["avoidance"])
-        max_speed = self.number(d["max_speed"], "max_speed", gt=0.0, limit="speed_mps")
+        max_speed = self.declared(d, "max_speed")
         boundary = self.boundary(d["boundary"])
         safety = self.safety(d["safety"], agents.count)
         dynamics = self.dynamics(d["dynamics"])
@@ -697,8 +767,7 @@ class _Parser:
             comms=comms, compensation=compensation, reference=reference, sim=sim, success=success, raw=doc,
         )
         self.cross_checks(sc)
-        import dataclasses
-
+        sc.control_params()  # the core's own checks across parameters, at load
         return dataclasses.replace(sc, warnings=tuple(f"{self.file}: {k}: {w}"
                                                       for k, w in self.degenerate(sc)))
 
@@ -706,8 +775,6 @@ class _Parser:
         """(key, what the swarm cannot do) for swarms too small or too flat for the least
         squares gradient of 2.2.1: it needs two independent directions among the agent's own
         samples and its neighbours' positions."""
-        from companion.sim.metrics import FALLBACK_TOLERANCE_M
-
         n = sc.agents.count
         out = []
         if n == 1:
@@ -740,7 +807,7 @@ class _Parser:
 
     def signal(self, v: Any) -> SignalSpec:
         d = self.mapping(v, "signal", DEFAULTS["signal"])
-        kind = self.choice(d["kind"], "signal.kind", SIGNAL_KINDS)
+        kind = self.declared(d, "signal.kind")
         target = self.point(d["target"], "signal.target")
         P = self.matrix2(d["P"], "signal.P")
         if kind == "quadratic":
@@ -753,9 +820,9 @@ class _Parser:
                 )
         return SignalSpec(
             kind=kind, target=target, P=P,
-            amplitude=self.number(d["amplitude"], "signal.amplitude", gt=0.0, limit="signal"),
-            width_m=self.number(d["width_m"], "signal.width_m", gt=0.0, limit="length_m"),
-            noise_std=self.number(d["noise_std"], "signal.noise_std", min=0.0, limit="signal"),
+            amplitude=self.declared(d, "signal.amplitude"),
+            width_m=self.declared(d, "signal.width_m"),
+            noise_std=self.declared(d, "signal.noise_std"),
         )
 
     def matrix2(self, v: Any, key: str) -> Matrix2:
@@ -785,7 +852,7 @@ class _Parser:
             if isinstance(item, dict):
                 d = self.mapping(item, key, {"at": REQUIRED, "radius": default_radius})
                 at = self.point(d["at"], f"{key}.at")
-                radius = self.number(d["radius"], f"{key}.radius", min=0.0, limit="length_m")
+                radius = self.check(SCHEMA["obstacle_radius"], d["radius"], f"{key}.radius")
             else:
                 at = self.point(item, key)
                 radius = default_radius
@@ -794,9 +861,9 @@ class _Parser:
 
     def agents(self, v: Any) -> AgentsSpec:
         d = self.mapping(v, "agents", DEFAULTS["agents"])
-        count = self.integer(d["count"], "agents.count", min=1, limit="agents")
-        formation = self.choice(d["formation"], "agents.formation", FORMATIONS)
-        radius = self.number(d["radius"], "agents.radius", min=0.0, limit="length_m")
+        count = self.declared(d, "agents.count")
+        formation = self.declared(d, "agents.formation")
+        radius = self.declared(d, "agents.radius")
         if formation == "asymmetric4" and count != 4:
             raise self.fail("agents.count", f"formation asymmetric4 ([16]) has 4 agents, got {count}")
         offsets = None
@@ -820,15 +887,14 @@ class _Parser:
         groups = None
         if d["start_groups"] is not None:
             groups = self.start_groups(d["start_groups"], count)
-        center = self.point(d["center"], "agents.center") if d["center"] is not None else None
+        center = self.declared(d, "agents.center")
         return AgentsSpec(
             count=count, formation=formation, radius=radius, start=start, positions=positions,
             start_groups=groups, offsets=offsets,
-            agent_radius=self.number(d["agent_radius"], "agents.agent_radius", min=0.0,
-                                     limit="length_m"),
-            omega=self.number(d["omega"], "agents.omega", limit="rate_radps"),
+            agent_radius=self.declared(d, "agents.agent_radius"),
+            omega=self.declared(d, "agents.omega"),
             center=center,
-            center_gain=self.number(d["center_gain"], "agents.center_gain", min=0.0, limit="gain"),
+            center_gain=self.declared(d, "agents.center_gain"),
         )
 
     def start_groups(self, v: Any, count: int) -> tuple[StartGroup, ...]:
@@ -861,9 +927,9 @@ class _Parser:
     def gains(self, v: Any) -> GainsSpec:
         d = self.mapping(v, "gains", DEFAULTS["gains"])
         return GainsSpec(
-            alpha=self.number(d["alpha"], "gains.alpha", min=0.0, limit="gain"),
-            beta=self.number(d["beta"], "gains.beta", min=0.0, limit="gain"),
-            formation_switching=self.boolean(d["formation_switching"], "gains.formation_switching"),
+            alpha=self.declared(d, "gains.alpha"),
+            beta=self.declared(d, "gains.beta"),
+            formation_switching=self.declared(d, "gains.formation_switching"),
         )
 
     def normalisation(self, v: Any) -> NormalisationSpec:
@@ -871,20 +937,13 @@ class _Parser:
             v = {"strategy": v}
         d = self.mapping(v, "normalisation", DEFAULTS["normalisation"])
         return NormalisationSpec(
-            strategy=self.choice(d["strategy"], "normalisation.strategy", NORMALISATIONS),
-            threshold=self.number(d["threshold"], "normalisation.threshold", gt=0.0, limit="signal"),
+            strategy=self.declared(d, "normalisation.strategy"),
+            threshold=self.declared(d, "normalisation.threshold"),
         )
 
     def avoidance(self, v: Any) -> AvoidanceSpec:
         d = self.mapping(v, "avoidance", DEFAULTS["avoidance"])
-        return AvoidanceSpec(
-            kappa=self.number(d["kappa"], "avoidance.kappa", gt=0.0, limit="length_m"),
-            h=self.number(d["h"], "avoidance.h", gt=0.0, limit="length_m"),
-            rho=self.number(d["rho"], "avoidance.rho", gt=0.0, limit="area_m2"),
-            mu=self.number(d["mu"], "avoidance.mu", gt=0.0, lt=1.0),
-            barrier=self.choice(d["barrier"], "avoidance.barrier", BARRIERS),
-            signal_scaling=self.boolean(d["signal_scaling"], "avoidance.signal_scaling"),
-        )
+        return AvoidanceSpec(**{k: self.declared(d, f"avoidance.{k}") for k in d})
 
     def boundary(self, v: Any) -> BoundarySpec | None:
         if v is None:
@@ -895,17 +954,16 @@ class _Parser:
 
     def safety(self, v: Any, count: int) -> SafetySpec:
         d = self.mapping(v, "safety", DEFAULTS["safety"])
-        version = self.choice(d["version"], "safety.version", SAFETY_VERSIONS)
+        version = self.declared(d, "safety.version")
         b = self.mapping(d["boundary"], "safety.boundary", DEFAULTS["safety"]["boundary"])
         roe = b["radius_of_effect"]
         if isinstance(roe, dict):
             r = self.mapping(roe, "safety.boundary.radius_of_effect", {"x": REQUIRED, "y": REQUIRED})
-            roe_xy = (self.number(r["x"], "safety.boundary.radius_of_effect.x", gt=0.0,
-                                  limit="length_m"),
-                      self.number(r["y"], "safety.boundary.radius_of_effect.y", gt=0.0,
-                                  limit="length_m"))
+            roe = SCHEMA["safety.boundary.radius_of_effect"]
+            roe_xy = (self.check(roe, r["x"], "safety.boundary.radius_of_effect.x"),
+                      self.check(roe, r["y"], "safety.boundary.radius_of_effect.y"))
         else:
-            x = self.number(roe, "safety.boundary.radius_of_effect", gt=0.0, limit="length_m")
+            x = self.declared(b, "safety.boundary.radius_of_effect")
             roe_xy = (x, x)
         agents = None
         if b["agents"] is not None:
@@ -919,48 +977,21 @@ class _Parser:
                     raise self.fail("safety.boundary.agents", f"agent index {i} >= agents.count {count}")
         boundary = BoundarySafetySpec(
             radius_of_effect=roe_xy,
-            gain=self.number(b["gain"], "safety.boundary.gain", min=0.0, limit="gain"),
-            safety_radius=self.number(b["safety_radius"], "safety.boundary.safety_radius", min=0.0,
-                                      limit="length_m"),
+            gain=self.declared(b, "safety.boundary.gain"),
+            safety_radius=self.declared(b, "safety.boundary.safety_radius"),
             agents=agents,
         )
         n = self.mapping(d["noncollision"], "safety.noncollision", DEFAULTS["safety"]["noncollision"])
-        nc = NonCollisionSpec(
-            danger_zone=self.number(n["danger_zone"], "safety.noncollision.danger_zone", gt=0.0,
-                                    limit="length_m"),
-            safety_radius=self.number(n["safety_radius"], "safety.noncollision.safety_radius", min=0.0,
-                                      limit="length_m"),
-            gain=self.number(n["gain"], "safety.noncollision.gain", min=0.0, limit="gain"),
-        )
-        if nc.safety_radius >= nc.danger_zone:
-            raise self.fail("safety.noncollision.safety_radius",
-                            f"must be < danger_zone ({nc.danger_zone:g} m), got {nc.safety_radius:g}")
+        nc = NonCollisionSpec(**{k: self.declared(n, f"safety.noncollision.{k}") for k in n})
         return SafetySpec(version=version, boundary=boundary, noncollision=nc)
 
     def dynamics(self, v: Any) -> DynamicsSpec:
         d = self.mapping(v, "dynamics", DEFAULTS["dynamics"])
-        return DynamicsSpec(
-            lag_s=self.number(d["lag_s"], "dynamics.lag_s", min=0.0, max=10.0),
-            delay_s=self.number(d["delay_s"], "dynamics.delay_s", min=0.0, max=10.0),
-            sensing_delay_s=self.number(d["sensing_delay_s"], "dynamics.sensing_delay_s", min=0.0,
-                                        max=10.0),
-            jitter_s=self.number(d["jitter_s"], "dynamics.jitter_s", min=0.0, max=10.0))
+        return DynamicsSpec(**{k: self.declared(d, f"dynamics.{k}") for k in d})
 
     def compensation(self, v: Any) -> CompensationSpec:
         d = self.mapping(v, "compensation", DEFAULTS["compensation"])
-        out = CompensationSpec(
-            enabled=self.boolean(d["enabled"], "compensation.enabled"),
-            prior_delay_s=self.number(d["prior_delay_s"], "compensation.prior_delay_s", min=0.0,
-                                      max=10.0),
-            prior_lag_s=self.number(d["prior_lag_s"], "compensation.prior_lag_s", min=0.0, max=10.0),
-            max_delay_s=self.number(d["max_delay_s"], "compensation.max_delay_s", gt=0.0, max=10.0),
-            estimate=self.boolean(d["estimate"], "compensation.estimate"),
-            neighbour_horizon_s=self.number(d["neighbour_horizon_s"],
-                                            "compensation.neighbour_horizon_s", min=0.0, max=10.0),
-            braking_decel=self.number(d["braking_decel"], "compensation.braking_decel", gt=0.0,
-                                      limit="accel_mps2"),
-            model_error_s=self.number(d["model_error_s"], "compensation.model_error_s", min=0.0,
-                                        max=10.0))
+        out = CompensationSpec(**{k: self.declared(d, f"compensation.{k}") for k in d})
         if out.prior_delay_s > out.max_delay_s:
             raise self.fail("compensation.prior_delay_s",
                             f"must be <= max_delay_s ({out.max_delay_s:g} s), got {out.prior_delay_s:g}")
@@ -968,13 +999,13 @@ class _Parser:
 
     def comms(self, v: Any) -> CommsSpec:
         d = self.mapping(v, "comms", DEFAULTS["comms"])
-        graph = self.choice(d["graph"], "comms.graph", COMM_GRAPHS)
-        range_m = self.number(d["range_m"], "comms.range_m", gt=0.0, optional=True, limit="length_m")
+        graph = self.declared(d, "comms.graph")
+        range_m = self.declared(d, "comms.range_m")
         if graph == "range" and range_m is None:
             raise self.fail("comms.range_m", "graph: range needs range_m [m]")
         return CommsSpec(graph=graph, range_m=range_m,
-                         drop_rate=self.number(d["drop_rate"], "comms.drop_rate", min=0.0, lt=1.0),
-                         delay_steps=self.integer(d["delay_steps"], "comms.delay_steps", min=0, max=100))
+                         drop_rate=self.declared(d, "comms.drop_rate"),
+                         delay_steps=self.declared(d, "comms.delay_steps"))
 
     def reference(self, v: Any) -> ReferenceSpec | None:
         if v is None:
@@ -993,8 +1024,8 @@ class _Parser:
 
     def sim(self, v: Any) -> SimSpec:
         d = self.mapping(v, "sim", DEFAULTS["sim"])
-        dt = self.number(d["dt"], "sim.dt", gt=0.0)
-        duration = self.number(d["duration"], "sim.duration", gt=0.0)
+        dt = self.declared(d, "sim.dt")
+        duration = self.declared(d, "sim.duration")
         if dt > duration:
             raise self.fail("sim.dt", f"must be <= sim.duration ({duration:g} s), got {dt:g}")
         problem = steps_problem(duration, dt)
@@ -1005,20 +1036,16 @@ class _Parser:
             raise self.fail("sim.perturb", f"expected a list drawn from {list(PERTURB_TARGETS)}")
         return SimSpec(
             dt=dt, duration=duration,
-            trials=self.integer(d["trials"], "sim.trials", min=1, limit="trials"),
-            perturbation=self.number(d["perturbation"], "sim.perturbation", min=0.0, limit="length_m"),
+            trials=self.declared(d, "sim.trials"),
+            perturbation=self.declared(d, "sim.perturbation"),
             perturb=tuple(self.choice(p, f"sim.perturb[{i}]", PERTURB_TARGETS)
                           for i, p in enumerate(perturb)),
-            seed=self.integer(d["seed"], "sim.seed", min=0),
+            seed=self.declared(d, "sim.seed"),
         )
 
     def success(self, v: Any) -> SuccessSpec:
         d = self.mapping(v, "success", DEFAULTS["success"])
-        return SuccessSpec(
-            tolerance_m=self.number(d["tolerance_m"], "success.tolerance_m", gt=0.0, optional=True,
-                                    limit="length_m"),
-            rest_speed=self.number(d["rest_speed"], "success.rest_speed", gt=0.0, limit="speed_mps"),
-        )
+        return SuccessSpec(**{k: self.declared(d, f"success.{k}") for k in d})
 
     # -- checks across sections -------------------------------------------------------------
     def cross_checks(self, sc: Scenario) -> None:
@@ -1069,33 +1096,13 @@ class _Parser:
             raise self.fail("sim.duration", "shorter than two time steps")
 
 
-# Control-core field -> the scenario key it comes from (to name the key when the core refuses).
-_PARAM_KEYS = {
-    "alpha": "gains.alpha", "beta": "gains.beta", "memory": "memory",
-    "min_sample_spacing": "min_sample_spacing", "normalisation": "normalisation.strategy",
-    "norm_threshold": "normalisation.threshold", "kappa": "avoidance.kappa", "h": "avoidance.h",
-    "rho": "avoidance.rho", "mu": "avoidance.mu", "barrier": "avoidance.barrier",
-    "max_speed": "max_speed", "omega": "agents.omega", "goal": "agents.center",
-    "goal_gain": "agents.center_gain", "boundary_margin": "safety.boundary.radius_of_effect",
-    "boundary_gain": "safety.boundary.gain", "danger_zone": "safety.noncollision.danger_zone",
-    "boundary_safety_radius": "safety.boundary.safety_radius",
-    "safety_radius": "safety.noncollision.safety_radius",
-    "noncollision_gain": "safety.noncollision.gain", "barrier_min_distance": "avoidance.rho",
-}
-
-
 def _build_control_params(sc: Scenario, algorithm: int, agent: int | None = None):
     """Map the scenario's keys onto the control core's parameter dataclasses.
 
     ``agent``: index of the agent the parameters are for; only ``safety.boundary.agents`` makes
     agents differ (None: boundary avoidance as for an agent in that list, or every agent).
     """
-    if algorithm not in ALGORITHMS:
-        raise ConfigError(sc.path, "algorithm", f"must be 1 or 2, got {algorithm!r}")
-    from companion.control.delay import CompensationParams
     from companion.control.params import ControlParams, SafetyParams
-
-    import dataclasses
 
     s = sc.safety
     enabled = s.boundary.agents is None or agent is None or agent in s.boundary.agents
@@ -1103,6 +1110,7 @@ def _build_control_params(sc: Scenario, algorithm: int, agent: int | None = None
     # simulator applies safety.boundary.agents itself)
     per_agent = {"boundary_enabled": enabled} if "boundary_enabled" in {
         f.name for f in dataclasses.fields(SafetyParams)} else {}
+    owner: type = SafetyParams
     try:
         safety = SafetyParams(
             version=s.version,
@@ -1117,6 +1125,7 @@ def _build_control_params(sc: Scenario, algorithm: int, agent: int | None = None
             **per_agent,
         )
         rotating = sc.agents.formation == "rotating_circle"
+        owner = ControlParams
         return ControlParams(
             algorithm=algorithm,
             alpha=sc.gains.alpha,
@@ -1145,11 +1154,11 @@ def _build_control_params(sc: Scenario, algorithm: int, agent: int | None = None
                 braking_decel=sc.compensation.braking_decel,
                 model_error_s=sc.compensation.model_error_s),
         )
-    except ValueError as exc:  # the core's own checks: name the scenario key
-        msg = str(exc)
-        field_name = next((f for f in sorted(_PARAM_KEYS, key=len, reverse=True)
-                           if msg.startswith(f)), None)
-        raise ConfigError(sc.path, _PARAM_KEYS.get(field_name, "<root>"), msg) from None
+    except ParamError as exc:  # the core's own checks: its field names the scenario key
+        key = _CORE_FIELD_KEYS.get((owner, exc.field), exc.field)
+        raise ConfigError(sc.path, key, exc.problem) from None
+    except ValueError as exc:  # CompensationParams (checked by the loader first)
+        raise ConfigError(sc.path, "compensation", str(exc)) from None
 
 
 def _join(prefix: str, key: str) -> str:

@@ -879,7 +879,7 @@ class Agent:
             positions = [p2] + [p.position for p in peers]
             if len(positions) == len(self.cfg.members):
                 centroid = np.mean(positions, axis=0)
-                tol = self.scenario.success.tolerance_m or 0.25
+                tol = self.scenario.success_tolerance()
                 target = np.asarray(self.scenario.target, dtype=float)
                 if np.linalg.norm(centroid - target) <= tol:
                     self._located_logged = True

@@ -2,33 +2,199 @@
 
 Units: metres, seconds, radians. ``rho`` is in the units of z, a SQUARED distance [m^2]
 (2.3.3): the repulsion reaches sqrt(rho) metres from the barrier set.
+
+Every parameter a scenario can set is declared once, here, beside its field: its default, its
+unit, its bounds and the scenario key it is read from (:class:`Param`, attached to the field
+with :func:`param`). The dataclasses check themselves against those declarations; the scenario
+loader reads its keys, checks its values and prints its defaults and its docs table from the
+same declarations (``companion.scenario.SCHEMA``). A refusal is a
+:class:`companion.errors.ParamError` that carries the field.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping
 
+from companion.control.barriers import BARRIER_FUNCTIONS
 from companion.control.delay import CompensationParams
+from companion.errors import ParamError
+from companion.limits import LIMITS, short
 
 ALGORITHMS = (1, 2)
 NORMALISATIONS = ("selective", "always", "never", "saturate")
 FORMATION_SWITCHING = ("hard", "off")
 SAFETY_VERSIONS = (0, 1, 2)
+BARRIERS = tuple(BARRIER_FUNCTIONS)  # Table 1
+
+KINDS = ("number", "integer", "boolean", "choice", "point")
 
 
-def _positive(name: str, value: float, *, allow_zero: bool = False) -> None:
-    if not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    if value < 0 or (value == 0 and not allow_zero):
-        raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+def _type_name(v: Any) -> str:
+    if v is None:
+        return "null"
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "a list", dict: "a mapping"}.get(type(v), type(v).__name__)
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter, declared once.
+
+    key: the dotted scenario key it is read from (None: the core's own, no scenario sets it);
+    kind: number | integer | boolean | choice | point ([x, y]);
+    default, unit, doc: what the docs table shows;
+    min (>=), gt (>), max (<=), lt (<): bounds; limit: a name of ``companion.limits.LIMITS``
+    that bounds the magnitude (where a number means memory or time, or would overflow);
+    choices: the names a choice takes; optional: None is allowed (and means "not given").
+    """
+
+    key: str | None
+    kind: str
+    default: Any
+    unit: str = ""
+    doc: str = ""
+    min: float | None = None
+    gt: float | None = None
+    max: float | None = None
+    lt: float | None = None
+    limit: str | None = None
+    choices: tuple = ()
+    optional: bool = False
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+
+    def check(self, v: Any, name: str | None = None) -> Any:
+        """``v`` as this parameter's type, or ParamError(name or key, problem)."""
+        name = name or self.key or "<param>"
+        if v is None and self.optional:
+            return None
+        try:
+            return getattr(self, "_" + self.kind)(v)
+        except _Problem as p:
+            raise ParamError(name, str(p)) from None
+
+    # -- one checker per kind; each raises _Problem with what is wrong --------------------------
+    def _number(self, v: Any) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise _Problem(f"expected a number, got {_type_name(v)} {short(v)}")
+        try:
+            x = float(v)
+        except OverflowError:  # an integer literal of hundreds of digits
+            raise _Problem(f"must be finite, got an integer of {len(str(v))} digits") from None
+        if not math.isfinite(x):
+            raise _Problem(f"must be finite, got {v!r}")
+        if self.limit is not None and abs(x) > LIMITS[self.limit].value:
+            raise _Problem(f"magnitude must be <= {LIMITS[self.limit].text()}, got {v!r}")
+        if self.min is not None and x < self.min:
+            raise _Problem(f"must be >= {self.min:g}, got {v!r}"
+                           + (" (negative)" if self.min == 0 else ""))
+        if self.gt is not None and x <= self.gt:
+            raise _Problem(f"must be > {self.gt:g}, got {v!r}")
+        if self.max is not None and x > self.max:
+            raise _Problem(f"must be <= {self.max:g}, got {v!r}")
+        if self.lt is not None and x >= self.lt:
+            raise _Problem(f"must be < {self.lt:g}, got {v!r}")
+        return x
+
+    def _integer(self, v: Any) -> int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            if isinstance(v, float) and v.is_integer():
+                v = int(v)
+            else:
+                raise _Problem(f"expected an integer, got {_type_name(v)} {short(v)}")
+        if self.min is not None and v < self.min:
+            raise _Problem(f"must be >= {self.min:g}, got {short(v)}")
+        if self.limit is not None and v > LIMITS[self.limit].value:
+            raise _Problem(f"must be <= {LIMITS[self.limit].text()}, got {short(v)}")
+        if self.max is not None and v > self.max:
+            raise _Problem(f"must be <= {self.max:g}, got {short(v)}")
+        return v
+
+    def _boolean(self, v: Any) -> bool:
+        if not isinstance(v, bool):
+            raise _Problem(f"expected true or false, got {_type_name(v)} {short(v)}")
+        return v
+
+    def _choice(self, v: Any) -> Any:
+        if v in self.choices and not isinstance(v, bool) and isinstance(v, type(self.default)):
+            return v
+        import difflib
+
+        listed = ", ".join(str(n) for n in self.choices)
+        close = (difflib.get_close_matches(v, [str(n) for n in self.choices], n=1, cutoff=0.6)
+                 if isinstance(v, str) and len(v) < 100 else [])
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise _Problem(f"unknown value {short(v)}{hint}; choose one of: {listed}")
+
+    def _point(self, v: Any) -> tuple[float, float]:
+        if not isinstance(v, (list, tuple)) or len(v) != 2:
+            got = f"{len(v)} numbers" if isinstance(v, (list, tuple)) else _type_name(v)
+            raise _Problem(f"expected a point [x, y], got {got}")
+        coordinate = Param(None, "number", 0.0, limit="length_m")
+        return (coordinate._number(v[0]), coordinate._number(v[1]))
+
+    # -- for the docs table -----------------------------------------------------------------------
+    def bounds_text(self) -> str:
+        """The bounds as the docs table writes them, e.g. ``> 0, <= 1e+04``."""
+        if self.kind == "choice":
+            return " \\| ".join(str(c) for c in self.choices)
+        if self.kind == "boolean":
+            return "true \\| false"
+        out = []
+        if self.min is not None:
+            out.append(f">= {self.min:g}")
+        if self.gt is not None:
+            out.append(f"> {self.gt:g}")
+        if self.lt is not None:
+            out.append(f"< {self.lt:g}")
+        if self.max is not None:
+            out.append(f"<= {self.max:g}")
+        if self.limit is not None:
+            out.append(("|x| <= " if self.kind != "integer" and self.min is None
+                        and self.gt is None else "<= ") + f"{LIMITS[self.limit].value:g}")
+        if self.kind == "point":
+            out = [f"\\|x\\|, \\|y\\| <= {LIMITS['length_m'].value:g}"]
+        return ", ".join(out).replace("|x| <=", "\\|x\\| <=")
+
+
+class _Problem(Exception):
+    """What is wrong with a value, before it is known under which name it is reported."""
+
+
+def param(default: Any, key: str | None, kind: str | None = None, **declaration: Any):
+    """A dataclass field with its declaration (:class:`Param`) in its metadata."""
+    if kind is None:
+        kind = ("boolean" if isinstance(default, bool) else "integer" if isinstance(default, int)
+                else "choice" if "choices" in declaration else "number")
+    return field(default=default, metadata={"param": Param(key, kind, default, **declaration)})
+
+
+def declared(cls) -> dict[str, Param]:
+    """field name -> Param, for every declared field of a parameter dataclass."""
+    return {f.name: f.metadata["param"] for f in fields(cls) if "param" in f.metadata}
+
+
+def _check_declared(obj, skip: tuple[str, ...] = ()) -> None:
+    """Check every declared field of a frozen parameter dataclass; integers given as whole
+    floats and points given as lists are stored as the declared type."""
+    for name, p in declared(type(obj)).items():
+        if name not in skip:
+            v = p.check(getattr(obj, name), name)
+            if p.kind in ("integer", "point"):
+                object.__setattr__(obj, name, v)
 
 
 def _interval(name: str, v) -> tuple[float, float]:
-    lo, hi = (float(v[0]), float(v[1]))
+    try:
+        lo, hi = (float(v[0]), float(v[1]))
+    except (TypeError, ValueError, IndexError):
+        raise ParamError(name, f"must be (lo, hi), got {short(v)}") from None
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise ValueError(f"{name} must be (lo, hi) with lo < hi, got {v!r}")
+        raise ParamError(name, f"must be (lo, hi) with lo < hi, got {v!r}")
     return lo, hi
 
 
@@ -39,7 +205,8 @@ class SafetyParams:
     version: 0 off (chapter 2 simulations), 1 scale toward zero (3.2.1), 2 repulsive (3.2.2).
     boundary: the allowed box, ``{"x": (lo, hi), "y": (lo, hi)}`` or ``((xlo, xhi), (ylo, yhi))``
         [m, world], or None (no boundary avoidance). Tables 5 (v1) and 6 (v2).
-    boundary_margin: (x, y) radius of effect [m]: d of the v1 pseudocode, danger_zone of v2.
+    boundary_margin: (x, y) radius of effect [m] (one number: both): d of the v1 pseudocode,
+        danger_zone of v2.
     boundary_gain: a of [20] (v2). boundary_safety_radius: s of [20] [m].
     noncollision: apply non-collision between neighbours.
     danger_zone [m], safety_radius s [m], noncollision_gain a of [23] (Table 7).
@@ -49,42 +216,48 @@ class SafetyParams:
         drones were not restricted); ``AgentController.step(boundary_on=...)`` overrides it.
     """
 
-    version: int = 0
+    version: int = param(0, "safety.version", "choice", choices=SAFETY_VERSIONS,
+                         doc="0 off (chapter 2), 1 scale toward zero (3.2.1), 2 repulsive (3.2.2)")
     boundary: object = None
-    boundary_margin: tuple[float, float] = (0.3, 0.3)
-    boundary_gain: float = 0.5
-    boundary_safety_radius: float = 0.0
+    boundary_margin: tuple[float, float] | float = param(
+        0.3, "safety.boundary.radius_of_effect", unit="m", gt=0.0, limit="length_m",
+        doc="radius of effect of the boundary (Table 6: 0.3; Table 5: 0.5); "
+            "or {x: .., y: ..}")
+    boundary_gain: float = param(0.5, "safety.boundary.gain", min=0.0, limit="gain",
+                                 doc="a of [20] (Table 7)")
+    boundary_safety_radius: float = param(0.0, "safety.boundary.safety_radius", unit="m",
+                                          min=0.0, limit="length_m", doc="s of [20] (Table 7)")
     noncollision: bool = True
-    danger_zone: float = 0.75
-    safety_radius: float = 0.0
-    noncollision_gain: float = 0.6
+    danger_zone: float = param(0.75, "safety.noncollision.danger_zone", unit="m", gt=0.0,
+                               limit="length_m", doc="Table 7")
+    safety_radius: float = param(0.0, "safety.noncollision.safety_radius", unit="m", min=0.0,
+                                 limit="length_m", doc="s of [23] (Table 7), < danger_zone")
+    noncollision_gain: float = param(0.6, "safety.noncollision.gain", min=0.0, limit="gain",
+                                     doc="a of [23] (Table 7)")
     taper: bool = True
     boundary_enabled: bool = True
 
     def __post_init__(self) -> None:
-        if self.version not in SAFETY_VERSIONS:
-            raise ValueError(f"safety version must be 0, 1 or 2, got {self.version!r}")
+        _check_declared(self, skip=("boundary_margin",))
         b = self.boundary
         if b is not None:
             if isinstance(b, Mapping):
                 b = (b["x"], b["y"])
-            object.__setattr__(self, "boundary", (_interval("boundary x", b[0]), _interval("boundary y", b[1])))
+            object.__setattr__(self, "boundary", (_interval("boundary", b[0]),
+                                                  _interval("boundary", b[1])))
         m = self.boundary_margin
         if isinstance(m, (int, float)):
             m = (m, m)
-        m = (float(m[0]), float(m[1]))
-        for v in m:
-            _positive("boundary_margin", v)
+        margin = declared(SafetyParams)["boundary_margin"]
+        m = (margin.check(m[0], "boundary_margin"), margin.check(m[1], "boundary_margin"))
         object.__setattr__(self, "boundary_margin", m)
-        _positive("boundary_gain", self.boundary_gain, allow_zero=True)
-        _positive("boundary_safety_radius", self.boundary_safety_radius, allow_zero=True)
-        _positive("danger_zone", self.danger_zone)
-        _positive("safety_radius", self.safety_radius, allow_zero=True)
-        _positive("noncollision_gain", self.noncollision_gain, allow_zero=True)
         if self.safety_radius >= self.danger_zone:
-            raise ValueError(f"safety_radius ({self.safety_radius}) must be < danger_zone ({self.danger_zone})")
+            raise ParamError("safety_radius", f"must be < danger_zone ({self.danger_zone:g} m), "
+                                              f"got {self.safety_radius:g}")
         if any(self.boundary_safety_radius >= v for v in m):
-            raise ValueError("boundary_safety_radius must be < boundary_margin")
+            raise ParamError("boundary_safety_radius",
+                             f"must be < the radius of effect ({min(m):g} m), "
+                             f"got {self.boundary_safety_radius:g}")
 
 
 @dataclass(frozen=True)
@@ -97,15 +270,15 @@ class ControlParams:
     min_sample_spacing: store a new own sample only after moving this far [m].
     degeneracy_tol: smallest eigenvalue of R^T R below which the estimate is declared
         degenerate (indicator I of [13] = 0) [m^2].
-    normalisation: "selective" (2.2.2: g/|g| if |g| >= norm_threshold else g), "always",
-        "never", or "saturate" (g / max(|g|, norm_threshold): continuous). Default "saturate",
-        by the numbers: thesis test 1, algorithm 2, 1000 trials: 1000 at rest on the target with
-        saturate, 994 with selective (the other 6 chatter on the discontinuity); algorithm 1,
-        20 trials: 20 vs 16; lab (shape [16]): 10/10 vs 0/10 at rest.
+    normalisation: "selective" (2.2.2 as printed: g/|g| if |g| >= norm_threshold else g, the
+        default, what flies), "always", "never", or "saturate" (g / max(|g|, norm_threshold):
+        continuous, it rests better without delay, but near the target it is a position gain
+        of 2 alpha / norm_threshold, which rings with the delays of flight at a large alpha).
     kappa: detection radius [m]; h: half side of the virtual box [m]; rho: repulsion depth in
         squared distance [m^2]; mu: jump-map hysteresis of [12] (switch when
-        |J_{3-q}| < mu |J_q|, strict so that it cannot toggle at J = 0; DESIGN writes <=); barrier: Table 1 name; signal_scaling: factor (|J|+1)^2 of [17]
-        (used by algorithm 1 only, as in 2.4).
+        |J_{3-q}| < mu |J_q|, strict so that it cannot toggle at J = 0; DESIGN writes <=);
+        barrier: Table 1 name; signal_scaling: factor (|J|+1)^2 of [17] (used by algorithm 1
+        only, as in 2.4).
     barrier_min_distance: the barrier is evaluated at no less than this distance [m]: the
         finite cap as z -> 0. barrier_cap: |B| never exceeds this.
     repulsion_max: algorithm 2's repulsion per obstacle saturates smoothly at this speed [m/s]
@@ -118,71 +291,67 @@ class ControlParams:
     safety: SafetyParams.
     """
 
-    algorithm: int = 2
-    alpha: float = 1.8
-    beta: float = 5.0
-    memory: int = 5
-    min_sample_spacing: float = 0.05
-    degeneracy_tol: float = 1e-3
-    normalisation: str = "saturate"
-    norm_threshold: float = 0.1
-    kappa: float = 1.5
-    h: float = 0.4
-    rho: float = 0.4
-    mu: float = 0.8
-    barrier: str = "strongly_scaled_inverse_squared"
-    signal_scaling: bool = True
-    barrier_min_distance: float = 0.01
-    barrier_cap: float = 1e9
-    repulsion_max: float | None = None
-    tangential_gain: float = 1.0
-    max_speed: float = 1.5
-    formation_switching: str = "hard"
-    omega: float = 0.0
-    goal: tuple[float, float] | None = None
-    goal_gain: float = 0.5
+    algorithm: int = param(2, "algorithm", "choice", choices=ALGORITHMS,
+                           doc="1 augmented signal shared (2.3), 2 local repulsion (2.4)")
+    alpha: float = param(1.8, "gains.alpha", unit="m/s", min=0.0, limit="gain",
+                         doc="gradient gain of [9]/[13]")
+    beta: float = param(5.0, "gains.beta", unit="1/s", min=0.0, limit="gain",
+                        doc="formation gain of [9]/[13]")
+    memory: int = param(5, "memory", unit="samples", min=0, limit="memory",
+                        doc="own past samples in the least squares (2.2.1; Table 2 num saved)")
+    min_sample_spacing: float = param(0.05, "min_sample_spacing", unit="m", min=0.0,
+                                      limit="length_m",
+                                      doc="store a new own sample only after moving this far")
+    degeneracy_tol: float = param(1e-3, None, unit="m^2", min=0.0)
+    normalisation: str = param("selective", "normalisation.strategy", choices=NORMALISATIONS,
+                               doc="selective (2.2.2 as printed) flies; saturate is continuous "
+                                   "but rings with flight delays at a large alpha; a bare name "
+                                   "(normalisation: saturate) works too")
+    norm_threshold: float = param(0.1, "normalisation.threshold", gt=0.0, limit="signal",
+                                  doc="gradient magnitude of 2.2.2's switch")
+    kappa: float = param(1.5, "avoidance.kappa", unit="m", gt=0.0, limit="length_m",
+                         doc="detection radius")
+    h: float = param(0.4, "avoidance.h", unit="m", gt=0.0, limit="length_m",
+                     doc="half-size of the virtual box")
+    rho: float = param(0.4, "avoidance.rho", unit="m^2", gt=0.0, limit="area_m2",
+                       doc="repulsion depth, in the squared-distance units of z")
+    mu: float = param(0.8, "avoidance.mu", gt=0.0, lt=1.0, doc="hysteresis of the jump map [12]")
+    barrier: str = param("strongly_scaled_inverse_squared", "avoidance.barrier",
+                         choices=BARRIERS, doc="Table 1")
+    signal_scaling: bool = param(True, "avoidance.signal_scaling",
+                                 doc="the (|J|+1)^2 factor of [17] (algorithm 1)")
+    barrier_min_distance: float = param(0.01, None, unit="m", gt=0.0, limit="length_m")
+    barrier_cap: float = param(1e9, None, gt=0.0)
+    repulsion_max: float | None = param(None, None, "number", unit="m/s", gt=0.0,
+                                        limit="speed_mps", optional=True)
+    tangential_gain: float = param(1.0, None, min=0.0, limit="gain")
+    max_speed: float = param(1.5, "max_speed", unit="m/s", gt=0.0, limit="speed_mps",
+                             doc="Table 2 maxVel")
+    formation_switching: str = param("hard", None, choices=FORMATION_SWITCHING)
+    omega: float = param(0.0, "agents.omega", unit="rad/s", limit="rate_radps",
+                         doc="rotating_circle: angular rate of [24]")
+    goal: tuple[float, float] | None = param(None, "agents.center", "point", unit="m",
+                                             optional=True,
+                                             doc="rotating_circle: go-to-point of 3.3 "
+                                                 "(null: no such term)")
+    goal_gain: float = param(0.5, "agents.center_gain", unit="1/s", min=0.0, limit="gain",
+                             doc="gain of that go-to-point term")
     safety: SafetyParams = field(default_factory=SafetyParams)
     compensation: CompensationParams = field(default_factory=lambda: CompensationParams(enabled=False))
 
     def __post_init__(self) -> None:
-        from companion.control.barriers import BARRIER_FUNCTIONS
-
-        if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm must be 1 or 2, got {self.algorithm!r}")
-        if self.normalisation not in NORMALISATIONS:
-            raise ValueError(f"normalisation must be one of {NORMALISATIONS}, got {self.normalisation!r}")
         if self.formation_switching is True:
             object.__setattr__(self, "formation_switching", "hard")
         elif self.formation_switching is False:
             object.__setattr__(self, "formation_switching", "off")
-        if self.formation_switching not in FORMATION_SWITCHING:
-            raise ValueError(f"formation_switching must be one of {FORMATION_SWITCHING}")
-        if self.barrier not in BARRIER_FUNCTIONS:
-            raise ValueError(f"barrier {self.barrier!r} is not a Table 1 name; known: {', '.join(BARRIER_FUNCTIONS)}")
-        if not isinstance(self.memory, int) or self.memory < 0:
-            raise ValueError(f"memory must be an integer >= 0, got {self.memory!r}")
-        for name in ("alpha", "beta", "min_sample_spacing", "degeneracy_tol", "goal_gain"):
-            _positive(name, getattr(self, name), allow_zero=True)
-        for name in ("norm_threshold", "kappa", "h", "rho", "mu", "barrier_min_distance",
-                     "barrier_cap", "max_speed"):
-            _positive(name, getattr(self, name))
-        _positive("tangential_gain", self.tangential_gain, allow_zero=True)
-        if self.repulsion_max is not None:
-            _positive("repulsion_max", self.repulsion_max)
-        if not math.isfinite(self.omega):
-            raise ValueError("omega must be finite")
-        if not self.mu < 1.0:
-            raise ValueError(f"mu must be in (0, 1) (hysteresis of [12]), got {self.mu}")
+        _check_declared(self)
         if self.barrier_min_distance ** 2 >= self.rho:
-            raise ValueError("barrier_min_distance must be below sqrt(rho)")
-        if self.goal is not None:
-            object.__setattr__(self, "goal", (float(self.goal[0]), float(self.goal[1])))
-            if not all(map(math.isfinite, self.goal)):
-                raise ValueError(f"goal must be 2 finite numbers [m], got {self.goal!r}")
+            raise ParamError("rho", f"must be > barrier_min_distance squared "
+                                    f"({self.barrier_min_distance ** 2:g} m^2), got {self.rho:g}")
         if not isinstance(self.safety, SafetyParams):
-            raise ValueError("safety must be a SafetyParams")
+            raise ParamError("safety", "must be a SafetyParams")
         if not isinstance(self.compensation, CompensationParams):
-            raise ValueError("compensation must be a CompensationParams")
+            raise ParamError("compensation", "must be a CompensationParams")
 
     @property
     def repulsion_limit(self) -> float:

@@ -19,9 +19,7 @@ from typing import Callable
 
 import numpy as np
 
-from companion.control import (AgentController, ControlParams, NeighbourObs,
-                               algebraic_connectivity, all_to_all, convergence_radius,
-                               range_graph)
+from companion.control import AgentController, ControlParams, NeighbourObs
 from companion.control.delay import extrapolate_neighbours
 from companion.control.formation import rotated_offsets
 from companion.control.law import Law, LawState
@@ -84,6 +82,7 @@ class SimSetup:
     seed: int = 1
     record_every: int | None = None  # None: every step unless over RECORD_BUDGET
     agent_radius: float = 0.1
+    nominal_starts: np.ndarray | None = None  # (N, 2) unperturbed starts; None: trial 0's
 
     @property
     def trials(self) -> int:
@@ -168,15 +167,18 @@ def setup_from_scenario(scenario, *, trials: int | None = None, seed: int | None
         neighbour_delay_steps=scenario.comms.delay_steps,
         graph=scenario.comms.graph, range_m=scenario.comms.range_m, drop_rate=scenario.comms.drop_rate,
         boundary_on=on, reference=ref, seed=sd, agent_radius=scenario.agents.agent_radius,
+        nominal_starts=start,
     )
 
 
 def eps_for(setup: SimSetup) -> float:
-    """[14] with lambda_2 of the graph at the start (all-to-all: N); gbar = 1 (normalised)."""
-    p = setup.params
-    n = setup.n
-    adj = all_to_all(n) if setup.graph == "all_to_all" else range_graph(setup.starts[0], setup.range_m)
-    return convergence_radius(p.alpha, p.beta, n, algebraic_connectivity(adj), 1.0)
+    """[14] by the scenario's rule (companion.scenario.convergence_radius_m), on the setup's
+    unperturbed starts (a setup built by hand without them: its first trial's)."""
+    from companion.scenario import convergence_radius_m
+
+    starts = setup.starts[0] if setup.nominal_starts is None else setup.nominal_starts
+    return convergence_radius_m(setup.params.alpha, setup.params.beta, setup.graph,
+                                setup.range_m, starts)
 
 
 def simulate(scenario, *, trials: int | None = None, seed: int | None = None,

@@ -54,16 +54,11 @@ def _get(obj, path, default=None):
     return default if obj is None else obj
 
 
-#: the tolerance [m] when the scenario gives none and eps of [14] is undefined (one agent); the
-#: scenario loader warns when a file falls back to it
-FALLBACK_TOLERANCE_M = 0.5
-
-
 def tolerance_for(scenario, eps_m: float | None) -> float:
-    tol = _get(scenario, "success.tolerance_m")
-    if tol is not None:
-        return float(tol)
-    return float(eps_m) if eps_m is not None and math.isfinite(eps_m) else FALLBACK_TOLERANCE_M
+    """The tolerance [m] that judges "located", by the scenario's one rule."""
+    from companion.scenario import success_tolerance_m
+
+    return success_tolerance_m(_get(scenario, "success.tolerance_m"), eps_m)
 
 
 def boundary_overshoot(positions: np.ndarray, boundary) -> float:

@@ -17,18 +17,8 @@ from companion.scenario import Scenario
 
 
 def eps_for_scenario(scenario: Scenario) -> float:
-    """[14] eps = 2 alpha sqrt(N) / (beta lambda_2), lambda_2 of the scenario's graph at the
-    start (all-to-all: N), as `companion.sim.engine.eps_for` computes it."""
-    from companion.control import (algebraic_connectivity, all_to_all, convergence_radius,
-                                   range_graph)
-
-    p = scenario.control_params()
-    n = scenario.agents.count
-    if scenario.comms.graph == "all_to_all":
-        adj = all_to_all(n)
-    else:
-        adj = range_graph(np.asarray(scenario.start_positions(), dtype=float), scenario.comms.range_m)
-    return float(convergence_radius(p.alpha, p.beta, n, algebraic_connectivity(adj), 1.0))
+    """[14] for the scenario, by the rule the simulator uses (``Scenario.eps_m``)."""
+    return scenario.eps_m()
 
 
 def fill_unheard(positions: np.ndarray) -> np.ndarray:
