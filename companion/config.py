@@ -259,7 +259,7 @@ class _Reader:
 
     def finish(self) -> None:
         """Reject keys nobody read: a typo must not fall back to a default silently."""
-        unknown = sorted(str(k) for k in set(self.data) - self.used)
+        unknown = sorted(k if isinstance(k, str) else short(k) for k in set(self.data) - self.used)
         if unknown:
             raise self.fail(unknown[0], "unknown key (check its spelling against companion/config.py)")
 

@@ -82,7 +82,8 @@ _SCENARIO_PARAMS = (
          doc="additive measurement noise, standard deviation (thesis: none)"),
     _own("obstacle_radius", 0.1, unit="m", min=0.0, limit="length_m",
          doc="default physical radius of a point obstacle (collision metric)"),
-    _own("agents.count", REQUIRED, "integer", unit="agents", min=1, limit="agents"),
+    _own("agents.count", REQUIRED, "integer", unit="agents", min=1, limit="agents",
+         doc="N, the number of agents"),
     _own("agents.formation", "circle", choices=FORMATIONS,
          doc="circle [15], asymmetric4 [16], rotating_circle [24], list (agents.offsets)"),
     _own("agents.radius", 0.5, unit="m", min=0.0, limit="length_m", doc="A0 of [15]/[16]"),
@@ -122,8 +123,9 @@ _SCENARIO_PARAMS = (
          gt=0.0, limit="accel_mps2", doc="deceleration the airframe brakes with"),
     _own("compensation.model_error_s", _compensation_default("model_error_s"), unit="s",
          min=0.0, max=10.0, doc="how far off the predicted horizon is assumed until measured"),
-    _own("sim.dt", 0.02, unit="s", gt=0.0, doc="time step; duration / dt is bounded"),
-    _own("sim.duration", 60.0, unit="s", gt=0.0, doc="length of a trial"),
+    _own("sim.dt", 0.02, unit="s", gt=0.0, doc="time step, <= sim.duration"),
+    _own("sim.duration", 60.0, unit="s", gt=0.0,
+         doc=f"length of a trial; sim.duration / sim.dt <= {LIMITS['steps'].value:g} steps"),
     _own("sim.trials", 20, unit="trials", min=1, limit="trials", doc="Monte Carlo trials"),
     _own("sim.perturbation", 0.1, unit="m", min=0.0, limit="length_m",
          doc="half-width of the uniform perturbation of 2.5/3.6"),
@@ -656,8 +658,10 @@ class _Parser:
         if not isinstance(value, dict):
             raise self.fail(key, f"expected a mapping, got {_type_name(value)}")
         for k in value:
-            if not isinstance(k, str) or k not in defaults:
-                raise self.fail(_join(key, str(k)), "unknown key" + _did_you_mean(k, defaults))
+            if not isinstance(k, str):  # a list or a mapping as a key: named, never str()-ed
+                raise self.fail(key, f"keys must be names, got {short(k)}")
+            if k not in defaults:
+                raise self.fail(_join(key, k), "unknown key" + _did_you_mean(k, defaults))
         out = {}
         for k, default in defaults.items():
             if k in value:
@@ -1180,6 +1184,35 @@ def scenario_files(directory: str | os.PathLike[str] | None = None) -> list[Path
     return sorted(root.glob("*.yaml"))
 
 
+def _layout_keys(layout: dict[str, Any], prefix: str = "") -> list[str]:
+    """Every dotted key of the DEFAULTS layout, in the file's order."""
+    out = []
+    for k, v in layout.items():
+        key = _join(prefix, k)
+        out += _layout_keys(v, key) if isinstance(v, dict) else [key]
+    return out
+
+
+def schema_table() -> str:
+    """The docs table of every declared parameter (configs/scenarios/README.md), in the order
+    of a scenario file: key, default, unit, allowed values, meaning."""
+    def cell(text: Any) -> str:
+        return str(text).replace("|", "\\|")
+
+    def default(v: Any) -> str:
+        if v is REQUIRED:
+            return "required"
+        return "null" if v is None else str(v).lower() if isinstance(v, bool) else f"{v}"
+
+    rows = ["| key | default | unit | allowed | meaning |", "|---|---|---|---|---|"]
+    for key in _layout_keys(DEFAULTS):
+        p = SCHEMA.get(key)
+        if p is not None:
+            rows.append(f"| `{key}` | {cell(default(p.default))} | {cell(p.unit)} | "
+                        f"{cell(p.bounds_text())} | {cell(p.doc)} |")
+    return "\n".join(rows) + "\n"
+
+
 def _defaults_yaml() -> str:
     def clean(v: Any) -> Any:
         if v is REQUIRED:
@@ -1193,12 +1226,15 @@ def _defaults_yaml() -> str:
     return yaml.safe_dump(doc, sort_keys=False, default_flow_style=False)
 
 
-if __name__ == "__main__":  # python -m companion.scenario [--defaults | FILE...]
+if __name__ == "__main__":  # python -m companion.scenario [--defaults | --table | FILE...]
     import sys
 
     args = sys.argv[1:]
     if not args or args == ["--defaults"]:
         print(_defaults_yaml(), end="")
+        sys.exit(0)
+    if args == ["--table"]:
+        print(schema_table(), end="")
         sys.exit(0)
     status = 0
     for a in args:

@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 import yaml
 
 from companion.errors import ConfigError
+from companion.limits import LIMITS, load_yaml, read_text, short
 
 from .dynamics import DynamicsSpec
 from .params import PX4_PARAMS
@@ -45,13 +46,19 @@ class Layout:
 
 def _finite_point(file: str, key: str, value, dims=(2, 3)) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)) or len(value) not in dims:
-        raise ConfigError(file, key, f"expected a list of {' or '.join(map(str, dims))} numbers [m], got {value!r}")
+        raise ConfigError(file, key, f"expected a list of {' or '.join(map(str, dims))} numbers [m], "
+                                     f"got {short(value)}")
+    if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+        raise ConfigError(file, key, f"expected numbers, got {short(value)}")
     try:
         pt = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ConfigError(file, key, f"expected numbers, got {value!r}") from None
+    except OverflowError:  # an integer literal of hundreds of digits
+        raise ConfigError(file, key, "coordinates must be finite, got a huge integer") from None
     if not all(math.isfinite(v) for v in pt):
-        raise ConfigError(file, key, f"coordinates must be finite, got {value!r}")
+        raise ConfigError(file, key, f"coordinates must be finite, got {short(value)}")
+    if max(abs(v) for v in pt) > LIMITS["length_m"].value:
+        raise ConfigError(file, key, f"coordinates must be within {LIMITS['length_m'].text()}, "
+                                     f"got {short(value)}")
     return pt
 
 
@@ -93,15 +100,21 @@ def scenario_layout(path: str, dynamics: DynamicsSpec | None = None, params: dic
 def file_layout(path: str, dynamics: DynamicsSpec | None = None, params: dict | None = None,
                 autopilot: AutopilotProfile | None = None) -> Layout:
     file = os.fspath(path)
-    try:
-        with open(file, encoding="utf-8") as f:
-            doc = yaml.safe_load(f)
+    try:  # the loaders' own bounded reading: aliases, nesting and size capped
+        doc = load_yaml(read_text(file))
     except FileNotFoundError:
         raise ConfigError(file, "<root>", "file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(file, "<root>", f"cannot read: {e}") from None
     except yaml.YAMLError as e:
         raise ConfigError(file, "<root>", f"not valid YAML: {e}") from None
+    except ValueError as e:  # over the size limit, or a literal too large to convert
+        raise ConfigError(file, "<root>", f"not usable: {e}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("vehicles"), list) or not doc["vehicles"]:
         raise ConfigError(file, "vehicles", "expected a non-empty list of vehicles")
+    if len(doc["vehicles"]) > LIMITS["members"].value:
+        raise ConfigError(file, "vehicles", f"{len(doc['vehicles'])} vehicles, more than "
+                                            f"{LIMITS['members'].text()}")
     known_params = {p.name for p in PX4_PARAMS}
     vs = []
     for i, v in enumerate(doc["vehicles"]):
@@ -136,7 +149,10 @@ def file_layout(path: str, dynamics: DynamicsSpec | None = None, params: dict | 
                 ap = AutopilotProfile.from_dict(v["autopilot"], ap)
             except (TypeError, ValueError) as e:
                 raise ConfigError(file, f"{key}.autopilot", str(e)) from None
-        vs.append(VehicleConfig(index=i, start=start3, dynamics=dyn, params=p, name=str(v.get("name", "")),
+        name = v.get("name", "")
+        if not isinstance(name, str) or len(name) > 100:
+            raise ConfigError(file, f"{key}.name", f"expected a short string, got {short(name)}")
+        vs.append(VehicleConfig(index=i, start=start3, dynamics=dyn, params=p, name=name,
                                 autopilot=ap))
     obstacles = tuple(_finite_point(file, f"obstacles[{j}]", o, (2,)) for j, o in enumerate(doc.get("obstacles") or []))
     target = _finite_point(file, "target", doc["target"], (2,)) if doc.get("target") is not None else None

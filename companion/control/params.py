@@ -139,26 +139,23 @@ class Param:
 
     # -- for the docs table -----------------------------------------------------------------------
     def bounds_text(self) -> str:
-        """The bounds as the docs table writes them, e.g. ``> 0, <= 1e+04``."""
+        """The allowed values in words, e.g. ``> 0, <= 10000`` or ``one of a, b``."""
         if self.kind == "choice":
-            return " \\| ".join(str(c) for c in self.choices)
+            return "one of " + ", ".join(str(c) for c in self.choices)
         if self.kind == "boolean":
-            return "true \\| false"
-        out = []
-        if self.min is not None:
-            out.append(f">= {self.min:g}")
-        if self.gt is not None:
-            out.append(f"> {self.gt:g}")
-        if self.lt is not None:
-            out.append(f"< {self.lt:g}")
-        if self.max is not None:
-            out.append(f"<= {self.max:g}")
-        if self.limit is not None:
-            out.append(("|x| <= " if self.kind != "integer" and self.min is None
-                        and self.gt is None else "<= ") + f"{LIMITS[self.limit].value:g}")
+            return "true or false"
         if self.kind == "point":
-            out = [f"\\|x\\|, \\|y\\| <= {LIMITS['length_m'].value:g}"]
-        return ", ".join(out).replace("|x| <=", "\\|x\\| <=")
+            return f"[x, y], |x|, |y| <= {LIMITS['length_m'].value:g}"
+        out = [f"{op} {v:g}" for op, v in ((">=", self.min), (">", self.gt), ("<", self.lt),
+                                           ("<=", self.max)) if v is not None]
+        if self.limit is not None:
+            signed = self.kind == "number" and self.min is None and self.gt is None
+            out.append(f"{'|x| ' if signed else ''}<= {LIMITS[self.limit].value:g}")
+        if self.kind == "integer":
+            out.insert(0, "integer")
+        if self.optional:
+            out.append("or null")
+        return ", ".join(out)
 
 
 class _Problem(Exception):
