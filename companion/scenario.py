@@ -1100,63 +1100,42 @@ class _Parser:
             raise self.fail("sim.duration", "shorter than two time steps")
 
 
+def _value_at(sc: Scenario, key: str) -> Any:
+    """The validated scenario's value of a dotted key (``gains.alpha`` -> sc.gains.alpha)."""
+    v: Any = sc
+    for part in key.split("."):
+        v = getattr(v, part)
+    return v
+
+
 def _build_control_params(sc: Scenario, algorithm: int, agent: int | None = None):
-    """Map the scenario's keys onto the control core's parameter dataclasses.
+    """The control core's parameter dataclasses, each declared field read from the scenario at
+    the key its declaration names.
 
     ``agent``: index of the agent the parameters are for; only ``safety.boundary.agents`` makes
     agents differ (None: boundary avoidance as for an agent in that list, or every agent).
     """
     from companion.control.params import ControlParams, SafetyParams
 
+    def at_keys(cls: type) -> dict[str, Any]:
+        return {name: _value_at(sc, p.key) for name, p in _params.declared(cls).items()
+                if p.key is not None}
+
     s = sc.safety
-    enabled = s.boundary.agents is None or agent is None or agent in s.boundary.agents
-    # a per-agent exemption, where the control core carries it in its parameters (else the
-    # simulator applies safety.boundary.agents itself)
-    per_agent = {"boundary_enabled": enabled} if "boundary_enabled" in {
-        f.name for f in dataclasses.fields(SafetyParams)} else {}
     owner: type = SafetyParams
     try:
         safety = SafetyParams(
-            version=s.version,
+            **at_keys(SafetyParams),
             boundary=None if sc.boundary is None else {"x": sc.boundary.x, "y": sc.boundary.y},
-            boundary_margin=s.boundary.radius_of_effect,
-            boundary_gain=s.boundary.gain,
-            boundary_safety_radius=s.boundary.safety_radius,
             noncollision=s.version != 0,
-            danger_zone=s.noncollision.danger_zone,
-            safety_radius=s.noncollision.safety_radius,
-            noncollision_gain=s.noncollision.gain,
-            **per_agent,
+            boundary_enabled=s.boundary.agents is None or agent is None or agent in s.boundary.agents,
         )
-        rotating = sc.agents.formation == "rotating_circle"
         owner = ControlParams
         return ControlParams(
-            algorithm=algorithm,
-            alpha=sc.gains.alpha,
-            beta=sc.gains.beta,
-            memory=sc.memory,
-            min_sample_spacing=sc.min_sample_spacing,
-            normalisation=sc.normalisation.strategy,
-            norm_threshold=sc.normalisation.threshold,
-            kappa=sc.avoidance.kappa,
-            h=sc.avoidance.h,
-            rho=sc.avoidance.rho,
-            mu=sc.avoidance.mu,
-            barrier=sc.avoidance.barrier,
-            signal_scaling=sc.avoidance.signal_scaling,
-            max_speed=sc.max_speed,
+            **{**at_keys(ControlParams), "algorithm": algorithm},
             formation_switching="hard" if sc.gains.formation_switching else "off",
-            omega=sc.agents.omega if rotating else 0.0,
-            goal=sc.agents.center if rotating else None,
-            goal_gain=sc.agents.center_gain,
             safety=safety,
-            compensation=CompensationParams(
-                enabled=sc.compensation.enabled, prior_delay_s=sc.compensation.prior_delay_s,
-                prior_lag_s=sc.compensation.prior_lag_s,
-                max_delay_s=sc.compensation.max_delay_s, estimate=sc.compensation.estimate,
-                neighbour_horizon_s=sc.compensation.neighbour_horizon_s,
-                braking_decel=sc.compensation.braking_decel,
-                model_error_s=sc.compensation.model_error_s),
+            compensation=CompensationParams(**dataclasses.asdict(sc.compensation)),
         )
     except ParamError as exc:  # the core's own checks: its field names the scenario key
         key = _CORE_FIELD_KEYS.get((owner, exc.field), exc.field)

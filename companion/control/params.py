@@ -14,6 +14,7 @@ same declarations (``companion.scenario.SCHEMA``). A refusal is a
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
@@ -79,7 +80,7 @@ class Param:
 
     # -- one checker per kind; each raises _Problem with what is wrong --------------------------
     def _number(self, v: Any) -> float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
+        if isinstance(v, bool) or not isinstance(v, numbers.Real):
             raise _Problem(f"expected a number, got {_type_name(v)} {short(v)}")
         try:
             x = float(v)
@@ -101,11 +102,12 @@ class Param:
         return x
 
     def _integer(self, v: Any) -> int:
-        if isinstance(v, bool) or not isinstance(v, int):
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral):
             if isinstance(v, float) and v.is_integer():
                 v = int(v)
             else:
                 raise _Problem(f"expected an integer, got {_type_name(v)} {short(v)}")
+        v = int(v)
         if self.min is not None and v < self.min:
             raise _Problem(f"must be >= {self.min:g}, got {short(v)}")
         if self.limit is not None and v > LIMITS[self.limit].value:
@@ -120,7 +122,10 @@ class Param:
         return v
 
     def _choice(self, v: Any) -> Any:
-        if v in self.choices and not isinstance(v, bool) and isinstance(v, type(self.default)):
+        # an integer choice takes any integer type (numpy's too), never 2.0 or true
+        same_type = (isinstance(v, numbers.Integral) if isinstance(self.default, int)
+                     else isinstance(v, type(self.default)))
+        if same_type and not isinstance(v, bool) and v in self.choices:
             return v
         import difflib
 
