@@ -161,6 +161,13 @@ def _d(key: str) -> Any:
     return SCHEMA[key].default
 
 
+def _section(prefix: str) -> dict[str, Any]:
+    """Every declared key directly under ``prefix``, with its default, in declaration order:
+    a section whose keys are all declared needs no list of its own."""
+    return {k[len(prefix) + 1:]: p.default for k, p in SCHEMA.items()
+            if k.startswith(prefix + ".") and "." not in k[len(prefix) + 1:]}
+
+
 # The layout of a scenario file, with every default. A key that is absent takes the value here;
 # the scalar ones are read from SCHEMA, the structured ones (points, lists, sections that may be
 # null) are written here.
@@ -192,19 +199,11 @@ DEFAULTS: dict[str, Any] = {
         "center": _d("agents.center"),
         "center_gain": _d("agents.center_gain"),
     },
-    "gains": {
-        "alpha": _d("gains.alpha"),
-        "beta": _d("gains.beta"),
-        "formation_switching": _d("gains.formation_switching"),
-    },
+    "gains": _section("gains"),
     "memory": _d("memory"),
     "min_sample_spacing": _d("min_sample_spacing"),
-    "normalisation": {
-        "strategy": _d("normalisation.strategy"),
-        "threshold": _d("normalisation.threshold"),
-    },
-    "avoidance": {k: _d(f"avoidance.{k}") for k in
-                  ("kappa", "h", "rho", "mu", "barrier", "signal_scaling")},
+    "normalisation": _section("normalisation"),
+    "avoidance": _section("avoidance"),
     "max_speed": _d("max_speed"),
     "boundary": None,  # {x: [lo, hi], y: [lo, hi]} room [m] (Table 5/6), or null
     "safety": {
@@ -215,15 +214,11 @@ DEFAULTS: dict[str, Any] = {
             "safety_radius": _d("safety.boundary.safety_radius"),
             "agents": None,  # indices that apply boundary avoidance; None = all
         },
-        "noncollision": {k: _d(f"safety.noncollision.{k}") for k in
-                         ("danger_zone", "safety_radius", "gain")},
+        "noncollision": _section("safety.noncollision"),
     },
-    "dynamics": {k: _d(f"dynamics.{k}") for k in
-                 ("lag_s", "delay_s", "sensing_delay_s", "jitter_s")},
-    "comms": {k: _d(f"comms.{k}") for k in ("graph", "range_m", "drop_rate", "delay_steps")},
-    "compensation": {k: _d(f"compensation.{k}") for k in
-                     ("enabled", "prior_delay_s", "prior_lag_s", "max_delay_s", "estimate",
-                      "neighbour_horizon_s", "braking_decel", "model_error_s")},
+    "dynamics": _section("dynamics"),
+    "comms": _section("comms"),
+    "compensation": _section("compensation"),
     "reference": None,  # {kind: ellipse, ...}: follow a path instead of the gradient (3.2.1.3)
     "sim": {
         "dt": _d("sim.dt"),
@@ -233,7 +228,7 @@ DEFAULTS: dict[str, Any] = {
         "perturb": ["agents", "target", "obstacles"],  # what the perturbation moves
         "seed": _d("sim.seed"),
     },
-    "success": {k: _d(f"success.{k}") for k in ("tolerance_m", "rest_speed")},
+    "success": _section("success"),
 }
 
 REFERENCE_DEFAULTS: dict[str, Any] = {
