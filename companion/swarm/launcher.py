@@ -726,8 +726,8 @@ class _LocatedJudge:
         self.last_error = math.nan
 
     @staticmethod
-    def tolerance(scenario: Scenario) -> float | None:
-        return scenario.success.tolerance_m or eps_for_scenario(scenario)
+    def tolerance(scenario: Scenario) -> float:
+        return scenario.success_tolerance()
 
     def located(self, times: np.ndarray, positions: np.ndarray, members: np.ndarray) -> bool:
         if len(times) < 5 or not members.any():
