@@ -10,8 +10,14 @@ Units: metres, seconds, radians; positions in the world frame of the thesis (x, 
 The stable keys (DESIGN.md section 3; outside checks read them) are ``name``, ``algorithm``,
 ``signal``, ``obstacles``, ``agents.{count, formation, radius, start, positions}``, ``gains``,
 ``memory``, ``avoidance``, ``max_speed``, ``boundary``, ``sim``. Everything else is an addition
-with a default. Every default lives in :data:`DEFAULTS` below, the one place they are written
-down; ``python -m companion.scenario --defaults`` prints them as YAML.
+with a default. Every scalar parameter is declared once, with its default, unit, bounds and
+key (:data:`SCHEMA`: the control and safety ones beside their fields in
+``companion.control.params``, the rest below); :data:`DEFAULTS` lays them out as a file, with
+the structured keys. ``python -m companion.scenario --defaults`` prints the defaults as YAML,
+``--table`` the docs table of configs/scenarios/README.md.
+
+Eq 14 and the success tolerance are decided here, once (:func:`convergence_radius_m`,
+:func:`success_tolerance_m`), for the simulator, the launcher and the agent.
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Iterable
 
 import numpy as np
 import yaml
@@ -30,8 +36,7 @@ import yaml
 from companion.control import params as _params
 from companion.control.delay import CompensationParams
 from companion.errors import ConfigError, ParamError
-from companion.limits import (LIMITS, MAX_FILE_BYTES, Limit, YamlTooBig, load_yaml, read_text,
-                              short)
+from companion.limits import LIMITS, MAX_FILE_BYTES, YamlTooBig, load_yaml, read_text, short
 
 Point = tuple[float, float]
 Matrix2 = tuple[tuple[float, float], tuple[float, float]]
