@@ -84,6 +84,7 @@ def parse_bytes(text: str) -> int:
 
 def estimate(scenario, *, trials: int, steps: int, engine: str = "batched") -> Estimate:
     """The memory [B] and wall time [s] of simulating ``scenario`` (a validated Scenario)."""
+    from companion.control.delay import CompensationParams
     from companion.sim.engine import RECORD_BUDGET
 
     n, t, m = scenario.agents.count, trials, len(scenario.obstacles)
@@ -92,7 +93,7 @@ def estimate(scenario, *, trials: int, steps: int, engine: str = "batched") -> E
     per_nt = _PER_AGENT_TRIAL
     comp = scenario.compensation
     if comp.enabled:
-        grid = comp.max_delay_s / 0.02 + 1  # the estimator's resolution
+        grid = comp.max_delay_s / CompensationParams.resolution_s + 1  # candidate dead times
         history = math.ceil((comp.max_delay_s + dt) / dt) + 2
         per_nt += _PER_GRID * grid + _PER_HISTORY * history
     d = scenario.dynamics

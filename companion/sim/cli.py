@@ -128,32 +128,34 @@ def run(args: argparse.Namespace) -> int:
 def _load(args: argparse.Namespace):
     import dataclasses
 
-    from companion.limits import LIMITS
-    from companion.scenario import load_scenario, steps_problem
+    from companion.errors import ParamError
+    from companion.scenario import SCHEMA, load_scenario, steps_problem
 
     sc = load_scenario(args.scenario)
     if args.algorithm is not None:
         sc = sc.with_algorithm(args.algorithm)
+
+    def checked(flag: str, key: str, value):
+        """A command-line override, checked against the declaration of the key it replaces."""
+        try:
+            return SCHEMA[key].check(value, flag)
+        except ParamError as exc:
+            raise ConfigError(args.scenario, flag, exc.problem) from None
+
     sim = sc.sim
     if args.trials is not None:
-        if args.trials < 1:
-            raise ConfigError(args.scenario, "--trials", f"must be >= 1, got {args.trials}")
-        if args.trials > LIMITS["trials"].value:
-            raise ConfigError(args.scenario, "--trials",
-                              f"must be <= {LIMITS['trials'].text()}, got {args.trials}")
-        sim = dataclasses.replace(sim, trials=args.trials)
+        sim = dataclasses.replace(sim, trials=checked("--trials", "sim.trials", args.trials))
     if args.seed is not None:
-        if args.seed < 0:
-            raise ConfigError(args.scenario, "--seed", f"must be >= 0, got {args.seed}")
-        sim = dataclasses.replace(sim, seed=args.seed)
+        sim = dataclasses.replace(sim, seed=checked("--seed", "sim.seed", args.seed))
     if args.duration is not None:
-        if not (math.isfinite(args.duration) and args.duration >= 2 * sim.dt):
+        duration = checked("--duration", "sim.duration", args.duration)
+        if duration < 2 * sim.dt:
             raise ConfigError(args.scenario, "--duration",
-                              f"must be a number of seconds >= 2 dt ({2 * sim.dt:g}), got {args.duration}")
-        problem = steps_problem(args.duration, sim.dt)
+                              f"must be >= 2 dt ({2 * sim.dt:g} s), got {args.duration}")
+        problem = steps_problem(duration, sim.dt)
         if problem:
             raise ConfigError(args.scenario, "--duration", problem)
-        sim = dataclasses.replace(sim, duration=args.duration)
+        sim = dataclasses.replace(sim, duration=duration)
     # the control core validates its own combinations: surface them as scenario errors now
     sc.control_params(sc.algorithm)
     return dataclasses.replace(sc, sim=sim)

@@ -23,6 +23,7 @@ from companion.control import AgentController, ControlParams, NeighbourObs
 from companion.control.delay import extrapolate_neighbours
 from companion.control.formation import rotated_offsets
 from companion.control.law import Law, LawState
+from companion.scenario import SCHEMA, convergence_radius_m
 from companion.control.obstacles import sensed
 from companion.sim.comms import Comms
 from companion.sim.dynamics import Dynamics
@@ -66,22 +67,23 @@ class SimSetup:
     obstacles: np.ndarray  # (T, M, 2)
     obstacle_radii: np.ndarray  # (M,)
     signal: Signal
-    dt: float = 0.02
-    steps: int = 3000
-    lag_s: float = 0.0
-    delay_s: float = 0.0
-    sensing_delay_s: float = 0.0
-    jitter_s: float = 0.0
-    neighbour_delay_steps: int = 1
-    graph: str = "all_to_all"
+    # the scenario's declared defaults, for a setup built by hand
+    dt: float = SCHEMA["sim.dt"].default
+    steps: int = round(SCHEMA["sim.duration"].default / SCHEMA["sim.dt"].default)
+    lag_s: float = SCHEMA["dynamics.lag_s"].default
+    delay_s: float = SCHEMA["dynamics.delay_s"].default
+    sensing_delay_s: float = SCHEMA["dynamics.sensing_delay_s"].default
+    jitter_s: float = SCHEMA["dynamics.jitter_s"].default
+    neighbour_delay_steps: int = SCHEMA["comms.delay_steps"].default
+    graph: str = SCHEMA["comms.graph"].default
     range_m: float | None = None
-    drop_rate: float = 0.0
+    drop_rate: float = SCHEMA["comms.drop_rate"].default
     ttl_s: float = 0.5
     boundary_on: np.ndarray | None = None  # (N,) bool; None = all
     reference: Reference | None = None
-    seed: int = 1
+    seed: int = SCHEMA["sim.seed"].default
     record_every: int | None = None  # None: every step unless over RECORD_BUDGET
-    agent_radius: float = 0.1
+    agent_radius: float = SCHEMA["agents.agent_radius"].default
     nominal_starts: np.ndarray | None = None  # (N, 2) unperturbed starts; None: trial 0's
 
     @property
@@ -174,8 +176,6 @@ def setup_from_scenario(scenario, *, trials: int | None = None, seed: int | None
 def eps_for(setup: SimSetup) -> float:
     """[14] by the scenario's rule (companion.scenario.convergence_radius_m), on the setup's
     unperturbed starts (a setup built by hand without them: its first trial's)."""
-    from companion.scenario import convergence_radius_m
-
     starts = setup.starts[0] if setup.nominal_starts is None else setup.nominal_starts
     return convergence_radius_m(setup.params.alpha, setup.params.beta, setup.graph,
                                 setup.range_m, starts)

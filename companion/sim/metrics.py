@@ -54,6 +54,13 @@ def _get(obj, path, default=None):
     return default if obj is None else obj
 
 
+def _default(key: str):
+    """The declared default of a scenario key, for a scenario-like object that lacks it."""
+    from companion.scenario import SCHEMA
+
+    return SCHEMA[key].default
+
+
 def tolerance_for(scenario, eps_m: float | None) -> float:
     """The tolerance [m] that judges "located", by the scenario's one rule."""
     from companion.scenario import success_tolerance_m
@@ -97,14 +104,15 @@ def evaluate_trajectory(scenario, times, positions, *, target=None, obstacles=No
         radii = np.array([getattr(o, "radius", 0.1) for o in obs_specs], dtype=float)
     else:
         obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 2)
-        radii = (np.full(len(obstacles), float(_get(scenario, "obstacle_radius", 0.1)))
+        radii = (np.full(len(obstacles), float(_get(scenario, "obstacle_radius",
+                                                    _default("obstacle_radius"))))
                  if obstacle_radii is None else np.asarray(obstacle_radii, dtype=float))
     if obstacle_radii is not None:
         radii = np.asarray(obstacle_radii, dtype=float)
-    agent_r = float(_get(scenario, "agents.agent_radius", 0.1))
-    h = float(_get(scenario, "avoidance.h", 0.4))
+    agent_r = float(_get(scenario, "agents.agent_radius", _default("agents.agent_radius")))
+    h = float(_get(scenario, "avoidance.h", _default("avoidance.h")))
     tol = tolerance_for(scenario, eps_m)
-    rest_speed = float(_get(scenario, "success.rest_speed", 0.05))
+    rest_speed = float(_get(scenario, "success.rest_speed", _default("success.rest_speed")))
 
     centroid = p.mean(axis=1)
     err = np.linalg.norm(centroid - tgt, axis=1)
