@@ -139,6 +139,14 @@ def read_text(file: str | os.PathLike[str]) -> str:
     return data.decode("utf-8")
 
 
+def type_name(v: Any) -> str:
+    """What a YAML value is, in words, for error messages ("a list", "null")."""
+    if v is None:
+        return "null"
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "a list", dict: "a mapping"}.get(type(v), type(v).__name__)
+
+
 def short(v: Any, width: int = 60) -> str:
     """repr(v) cut to ``width`` characters, for error messages about arbitrary input."""
     if isinstance(v, (list, dict, tuple)) and len(v) > 20:

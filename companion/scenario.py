@@ -36,7 +36,8 @@ import yaml
 from companion.control import params as _params
 from companion.control.delay import CompensationParams
 from companion.errors import ConfigError, ParamError
-from companion.limits import LIMITS, MAX_FILE_BYTES, YamlTooBig, load_yaml, read_text, short
+from companion.limits import (LIMITS, MAX_FILE_BYTES, YamlTooBig, load_yaml, read_text, short,
+                              type_name)
 
 Point = tuple[float, float]
 Matrix2 = tuple[tuple[float, float], tuple[float, float]]
@@ -629,16 +630,9 @@ def parse_scenario(text: str, file: str = "<string>") -> Scenario:
         raise ConfigError(file, "<root>", f"not valid YAML: {where}{problem}") from None
     if not isinstance(doc, dict):
         raise ConfigError(
-            file, "<root>", f"expected a mapping of keys, got {_type_name(doc)}"
+            file, "<root>", f"expected a mapping of keys, got {type_name(doc)}"
         )
     return _Parser(file).scenario(doc)
-
-
-def _type_name(v: Any) -> str:
-    if v is None:
-        return "null"
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
-            list: "a list", dict: "a mapping"}.get(type(v), type(v).__name__)
 
 
 class _Parser:
@@ -656,7 +650,7 @@ class _Parser:
         if value is None:
             value = {}
         if not isinstance(value, dict):
-            raise self.fail(key, f"expected a mapping, got {_type_name(value)}")
+            raise self.fail(key, f"expected a mapping, got {type_name(value)}")
         for k in value:
             if not isinstance(k, str):  # a list or a mapping as a key: named, never str()-ed
                 raise self.fail(key, f"keys must be names, got {short(k)}")
@@ -693,7 +687,7 @@ class _Parser:
 
     def string(self, v: Any, key: str) -> str:
         if not isinstance(v, str) or not v.strip():
-            raise self.fail(key, f"expected a non-empty string, got {_type_name(v)} {short(v)}")
+            raise self.fail(key, f"expected a non-empty string, got {type_name(v)} {short(v)}")
         if len(v) > LIMITS["text_chars"].value:
             raise self.fail(key, f"{len(v)} characters, more than {LIMITS['text_chars'].text()}")
         return v
@@ -704,21 +698,21 @@ class _Parser:
 
     def point(self, v: Any, key: str) -> Point:
         if not isinstance(v, (list, tuple)) or len(v) != 2:
-            got = f"{len(v)} numbers" if isinstance(v, (list, tuple)) else _type_name(v)
+            got = f"{len(v)} numbers" if isinstance(v, (list, tuple)) else type_name(v)
             raise self.fail(key, f"expected a point [x, y], got {got}")
         return (self.number(v[0], f"{key}[0]", limit="length_m"),
                 self.number(v[1], f"{key}[1]", limit="length_m"))
 
     def points(self, v: Any, key: str, rows: int, what: str) -> tuple[Point, ...]:
         if not isinstance(v, (list, tuple)):
-            raise self.fail(key, f"expected a list of [x, y] rows, got {_type_name(v)}")
+            raise self.fail(key, f"expected a list of [x, y] rows, got {type_name(v)}")
         if len(v) != rows:
             raise self.fail(key, f"has {len(v)} rows, expected {rows} ({what})")
         return tuple(self.point_row(r, f"{key}[{i}]") for i, r in enumerate(v))
 
     def point_row(self, v: Any, key: str) -> Point:
         if not isinstance(v, (list, tuple)):
-            raise self.fail(key, f"expected a row [x, y], got {_type_name(v)}")
+            raise self.fail(key, f"expected a row [x, y], got {type_name(v)}")
         if len(v) != 2:
             raise self.fail(key, f"has {len(v)} columns, expected 2 ([x, y])")
         return self.point(v, key)
@@ -740,7 +734,7 @@ class _Parser:
         # checked, never stringified: str() of an arbitrary YAML value can be arbitrarily large
         description = "" if d["description"] is None else d["description"]
         if not isinstance(description, str):
-            raise self.fail("description", f"expected a string, got {_type_name(description)}")
+            raise self.fail("description", f"expected a string, got {type_name(description)}")
         if len(description) > LIMITS["text_chars"].value:
             raise self.fail("description", f"{len(description)} characters, more than "
                                            f"{LIMITS['text_chars'].text()}")
@@ -831,13 +825,13 @@ class _Parser:
 
     def matrix2(self, v: Any, key: str) -> Matrix2:
         if not isinstance(v, (list, tuple)):
-            raise self.fail(key, f"expected a 2x2 matrix [[a, b], [c, d]], got {_type_name(v)}")
+            raise self.fail(key, f"expected a 2x2 matrix [[a, b], [c, d]], got {type_name(v)}")
         if len(v) != 2:
             raise self.fail(key, f"has {len(v)} rows, expected 2")
         rows = []
         for i, r in enumerate(v):
             if not isinstance(r, (list, tuple)) or len(r) != 2:
-                n = len(r) if isinstance(r, (list, tuple)) else _type_name(r)
+                n = len(r) if isinstance(r, (list, tuple)) else type_name(r)
                 raise self.fail(f"{key}[{i}]", f"has {n} columns, expected 2")
             rows.append((self.number(r[0], f"{key}[{i}][0]", limit="signal"),
                          self.number(r[1], f"{key}[{i}][1]", limit="signal")))
@@ -847,7 +841,7 @@ class _Parser:
         if v is None:
             return ()
         if not isinstance(v, list):
-            raise self.fail("obstacles", f"expected a list of obstacles, got {_type_name(v)}")
+            raise self.fail("obstacles", f"expected a list of obstacles, got {type_name(v)}")
         if len(v) > LIMITS["obstacles"].value:
             raise self.fail("obstacles", f"{len(v)} obstacles, more than {LIMITS['obstacles'].text()}")
         out = []

@@ -21,7 +21,7 @@ from typing import Any, Mapping
 from companion.control.barriers import BARRIER_FUNCTIONS
 from companion.control.delay import CompensationParams
 from companion.errors import ParamError
-from companion.limits import LIMITS, short
+from companion.limits import LIMITS, short, type_name
 
 ALGORITHMS = (1, 2)
 NORMALISATIONS = ("selective", "always", "never", "saturate")
@@ -30,13 +30,6 @@ SAFETY_VERSIONS = (0, 1, 2)
 BARRIERS = tuple(BARRIER_FUNCTIONS)  # Table 1
 
 KINDS = ("number", "integer", "boolean", "choice", "point")
-
-
-def _type_name(v: Any) -> str:
-    if v is None:
-        return "null"
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
-            list: "a list", dict: "a mapping"}.get(type(v), type(v).__name__)
 
 
 @dataclass(frozen=True)
@@ -81,7 +74,7 @@ class Param:
     # -- one checker per kind; each raises _Problem with what is wrong --------------------------
     def _number(self, v: Any) -> float:
         if isinstance(v, bool) or not isinstance(v, numbers.Real):
-            raise _Problem(f"expected a number, got {_type_name(v)} {short(v)}")
+            raise _Problem(f"expected a number, got {type_name(v)} {short(v)}")
         try:
             x = float(v)
         except OverflowError:  # an integer literal of hundreds of digits
@@ -106,7 +99,7 @@ class Param:
             if isinstance(v, float) and v.is_integer():
                 v = int(v)
             else:
-                raise _Problem(f"expected an integer, got {_type_name(v)} {short(v)}")
+                raise _Problem(f"expected an integer, got {type_name(v)} {short(v)}")
         v = int(v)
         if self.min is not None and v < self.min:
             raise _Problem(f"must be >= {self.min:g}, got {short(v)}")
@@ -118,7 +111,7 @@ class Param:
 
     def _boolean(self, v: Any) -> bool:
         if not isinstance(v, bool):
-            raise _Problem(f"expected true or false, got {_type_name(v)} {short(v)}")
+            raise _Problem(f"expected true or false, got {type_name(v)} {short(v)}")
         return v
 
     def _choice(self, v: Any) -> Any:
@@ -137,7 +130,7 @@ class Param:
 
     def _point(self, v: Any) -> tuple[float, float]:
         if not isinstance(v, (list, tuple)) or len(v) != 2:
-            got = f"{len(v)} numbers" if isinstance(v, (list, tuple)) else _type_name(v)
+            got = f"{len(v)} numbers" if isinstance(v, (list, tuple)) else type_name(v)
             raise _Problem(f"expected a point [x, y], got {got}")
         coordinate = Param(None, "number", 0.0, limit="length_m")
         return (coordinate._number(v[0]), coordinate._number(v[1]))
