@@ -52,7 +52,7 @@ import numpy as np
 from companion import frames
 from companion import geo
 from companion.flight.gate import NonFiniteVelocity, SetpointGate
-from companion.flight.setpoint import HomeDown, altitude_target_down, compose
+from companion.flight.setpoint import HomeDown, HorizontalHold, altitude_target_down, compose
 
 log = logging.getLogger("companion.flight")
 
@@ -61,6 +61,10 @@ LAND_ATTEMPTS = 4   # land commands before giving up (each is MAVSDK's own retri
 # reports TIMEOUT). MAVSDK's own default suits an idle bench; on a busy machine or a radio link
 # an ACK that takes longer than that is late, not lost, and ground stations wait about this long.
 COMMAND_TIMEOUT_S = 1.0
+# How far the horizontal track may lead the vehicle [m]: PX4's position gain (MPC_XY_P) times it
+# bounds the correction, small beside the law's speeds but enough to hold against the
+# estimate's velocity bias.
+HOLD_LEAD_M = 0.25
 MODE_SHOWN_WITHIN_S = 2.0   # a mode change shows in the heartbeat (1 Hz) within this [s]
 ORIGIN_REQUEST_TIMEOUT_S = 2.0   # one GPS_GLOBAL_ORIGIN request; asked again until connect's deadline
 TAKEOFF_REACHED = 0.9       # takeoff is reached at this fraction of the altitude above home
@@ -98,6 +102,7 @@ class Telemetry:
     connected: bool = False
     last_rx_t: float | None = None      # any telemetry message
     down_m: float | None = None         # raw local NED down [m] of the latest position
+    local_ne: tuple[float, float] | None = None  # raw local NED (north, east) [m] of the latest position
     down_t: float | None = None
     relative_alt_m: float | None = None  # height above home [m] (GLOBAL_POSITION_INT relative_alt)
     home_down_m: float | None = None    # home's local NED down [m], median of recent pairs
@@ -126,10 +131,11 @@ class MavsdkFlight:
     """
 
     def __init__(self, url: str, system_id: int, *, rate_hz: float = 20.0,
-                 world_origin: geo.LatLon | None = None) -> None:
+                 world_origin: geo.LatLon | None = None, hold_lead_m: float = HOLD_LEAD_M) -> None:
         """``world_origin``: the swarm's world origin; the vehicle's EKF origin is located
         against it at connect. None: the local NED *is* the world (a mocap pose source whose
-        frame PX4 fuses as vision)."""
+        frame PX4 fuses as vision). ``hold_lead_m``: how far the horizontal track may lead the
+        vehicle (companion.flight.setpoint.HorizontalHold; 0: velocity only)."""
         self.url = url
         self.system_id = system_id
         self.rate_hz = rate_hz
@@ -147,6 +153,8 @@ class MavsdkFlight:
         self.world_offset: np.ndarray | None = None if world_origin is not None else np.zeros(3)
         self.altitude_m: float | None = None      # flight altitude above home [m] (set by takeoff)
         self.down_target_m: float | None = None   # the altitude target in local NED down [m]
+        self._track = HorizontalHold(hold_lead_m)  # the horizontal track, once in offboard
+        self._tracking = False
         self._home = HomeDown()
         self._yaw_deg = 0.0       # hold the heading we had when offboard began [deg, NED]
         self._vision_sent = 0
@@ -242,6 +250,9 @@ class MavsdkFlight:
                 down = float(pv.position.down_m)
                 if math.isfinite(down):
                     tel.down_m, tel.down_t = down, now
+                north, east = float(pv.position.north_m), float(pv.position.east_m)
+                if math.isfinite(north) and math.isfinite(east):
+                    tel.local_ne = (north, east)
                 v = frames.ned_velocity_to_world([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
                 v_ok = bool(np.all(np.isfinite(v)))
                 if v_ok:
@@ -397,7 +408,9 @@ class MavsdkFlight:
         """The gate's raw send: the velocity at the altitude target (both on any thread)."""
         from mavsdk.plugins.offboard import PositionNedYaw, VelocityNedYaw
 
-        sp = compose(north, east, down, self.down_target_m, self._yaw_deg)
+        track = (self._track.advance(north, east, time.monotonic(), self.telemetry.local_ne)
+                 if self._tracking else None)
+        sp = compose(north, east, down, self.down_target_m, self._yaw_deg, track)
         velocity = VelocityNedYaw(sp.north_m_s, sp.east_m_s, sp.down_m_s, sp.yaw_deg)
         position = sp.position_ned
         if position is None:
@@ -432,6 +445,8 @@ class MavsdkFlight:
         if self.down_target_m is not None:
             log.info("altitude target: local down %.2f m (home at local down %s m)", self.down_target_m,
                      "?" if self.telemetry.home_down_m is None else f"{self.telemetry.home_down_m:.2f}")
+        self._track.reset()
+        self._tracking = True  # from the first (zero) setpoint on: the track starts where it hovers
         self.gate.zero()
         try:
             await self._offboard.start()

@@ -77,6 +77,8 @@ def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
     sc = result.scenario
     m = result.metrics
     verdict = "LOCATED" if result.located else "NOT LOCATED"
+    if result.located and result.notes.get("located_by") == "centroid settled":
+        verdict += " (centroid settled; agents hover about their places)"
     if result.collision:
         verdict += ", COLLISION"
     on_px4 = f" ({len(result.px4)} on PX4 SITL)" if result.px4 else ""

@@ -59,7 +59,7 @@ from companion.swarm.px4 import (
 )
 from companion.swarm.summary import any_collision, eps_for_scenario, evaluate_members
 from companion.swarm.table import AgentView, LiveDisplay, SwarmView
-from companion.swarm.trajectory import TrackRecorder, centroid_path, centroid_speed
+from companion.swarm.trajectory import TrackRecorder, centroid_path, centroid_settled, centroid_speed
 
 # Thesis test 1 as it is flown: paper-test1 plus the chapter-3 non-collision (DESIGN section 2:
 # anything that flies runs the safety suite; without it agents merge along the barrier).
@@ -95,6 +95,8 @@ PX4_RENUMBER_ATTEMPTS = 3  # new instance numbers tried when another PX4 takes o
 SAMPLE_PERIOD_S = 0.1   # trajectory sampling [s] (agents publish at 20 Hz)
 VIEW_PERIOD_S = 0.5     # live table refresh [s]
 JUDGE_PERIOD_S = 0.5    # how often "located?" is evaluated [s]
+# With PX4 members (GPS-grade positions) the centroid must have settled for this long [s]
+SETTLE_WINDOW_S = 5.0
 FRESH_S = 1.5           # an agent whose last state is older than this is not counted
 
 
@@ -544,7 +546,7 @@ class Launcher:
         action_tasks: list[asyncio.Task[Any]] = []
         next_view = next_judge = 0.0
         last_start_resend = time.monotonic()
-        judge = _LocatedJudge(ctx.scenario)
+        judge = _LocatedJudge(ctx.scenario, by_centroid=bool(ctx.px4))
         lost: set[str] = set()
         try:
             while True:
@@ -690,7 +692,10 @@ class Launcher:
         members = res.members if res.members is not None else np.ones(positions.shape[1], bool)
         metrics = evaluate_members(scenario, times, positions, members, eps)
         res.metrics = metrics
-        res.located = bool(metrics.located)
+        located_by = _LocatedJudge(scenario, by_centroid=bool(res.px4)).verdict(
+            metrics, times, positions, members)
+        res.located = located_by is not None
+        res.notes["located_by"] = located_by
         res.collision = bool(metrics.collision) or any_collision(scenario, times, positions, eps)
         res.exit_code = 0 if res.located and not res.collision else 1
 
@@ -718,12 +723,19 @@ def _check_stub_origin(origin: GeoOrigin, scenario: Scenario) -> None:
 
 
 class _LocatedJudge:
-    """Decides "located" during the flight with the same metrics the summary uses."""
+    """Decides "located" during the flight with the same metrics the summary uses.
 
-    def __init__(self, scenario: Scenario) -> None:
+    ``by_centroid``: the swarm flies PX4, whose positions are GPS-grade estimates; located
+    is then also reached when the centroid has settled at the target (``centroid_settled``),
+    while each agent still hovers about its place.
+    """
+
+    def __init__(self, scenario: Scenario, by_centroid: bool = False) -> None:
         self.scenario = scenario
         self.eps_m = eps_for_scenario(scenario)
+        self.by_centroid = by_centroid
         self.last_error = math.nan
+        self.located_by: str | None = None
 
     @staticmethod
     def tolerance(scenario: Scenario) -> float | None:
@@ -734,4 +746,15 @@ class _LocatedJudge:
             return False
         m = evaluate_members(self.scenario, times, positions, members, self.eps_m)
         self.last_error = float(m.final_centroid_error_m)
-        return bool(m.located)
+        self.located_by = self.verdict(m, times, positions, members)
+        return self.located_by is not None
+
+    def verdict(self, metrics, times: np.ndarray, positions: np.ndarray, members: np.ndarray) -> str | None:
+        """How the swarm counts as located ("agents at rest", "centroid settled"), or None."""
+        if metrics.located:
+            return "agents at rest"
+        if self.by_centroid and centroid_settled(
+                times, centroid_path(positions, members), self.scenario.signal.target,
+                self.tolerance(self.scenario), self.scenario.success.rest_speed, SETTLE_WINDOW_S):
+            return "centroid settled"
+        return None

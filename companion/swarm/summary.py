@@ -76,10 +76,14 @@ def summary_dict(result, eps_m: float) -> dict[str, Any]:
     sc = result.scenario
     summary = dict(summarize(sc, sc.algorithm, [result.metrics], eps_m))
     summary["file"] = sc.path
+    # the flight's verdict, which a swarm with PX4 members may reach by its settled centroid
+    # (companion.swarm.trajectory.centroid_settled) with agents still hovering about their places
+    summary["located"] = int(result.located)
     summary["swarm"] = {
         "agents": sc.agents.count,
         "exit_code": result.exit_code,
         "located": result.located,
+        "located_by": result.notes.get("located_by"),
         "collision": result.collision,
         "launch_to_start_s": _round(result.wall_launch_to_start_s),
         "start_to_offboard_s": _round(result.t_all_offboard_s),

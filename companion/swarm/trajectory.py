@@ -71,6 +71,30 @@ def centroid_speed(times: np.ndarray, centroid: np.ndarray, window_s: float = 1.
     return float(np.linalg.norm(centroid[-1] - centroid[start]) / dt)
 
 
+def centroid_settled(times: np.ndarray, centroid: np.ndarray, target, tolerance_m: float,
+                     rest_speed: float, window_s: float) -> bool:
+    """The swarm has stopped at the target: over the last ``window_s`` seconds the centroid
+    (T, 2) [m] stayed within ``tolerance_m`` of the target, and it moved at most ``rest_speed``
+    [m/s] net, from the window's start to its end.
+
+    This is how a flight with GPS-grade positions is judged (the thesis judged by the centroid,
+    DESIGN section 3): a vehicle that holds its place on such an estimate still wanders about it,
+    so each agent's own residual speed says more about the autopilot's hover than about the
+    law, while the centroid of the swarm does come to rest.
+    """
+    t = np.asarray(times, dtype=float)
+    c = np.asarray(centroid, dtype=float)
+    if len(t) < 2 or t[-1] - t[0] < window_s:
+        return False
+    start = int(np.searchsorted(t, t[-1] - window_s, side="right")) - 1
+    seg = c[max(start, 0):]
+    if not np.all(np.isfinite(seg)):
+        return False
+    error = np.linalg.norm(seg - np.asarray(target, dtype=float), axis=1)
+    net_speed = float(np.linalg.norm(seg[-1] - seg[0])) / (t[-1] - t[max(start, 0)])
+    return bool(np.all(error <= tolerance_m) and net_speed <= rest_speed)
+
+
 @dataclass(frozen=True)
 class PathDistance:
     """How far one centroid path stayed from a reference path [m].

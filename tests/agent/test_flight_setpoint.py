@@ -123,3 +123,71 @@ def test_takeoff_is_reached_above_home_not_at_local_z():
     # vision only (no global position): local z above the floor
     v = Telemetry(position=np.array([0.0, 0.0, 0.95]), landed_state="IN_AIR")
     assert takeoff_reached(v, 1.0)
+
+
+def test_the_track_is_the_commanded_velocity_integrated_from_where_the_vehicle_was():
+    from companion.flight.setpoint import HorizontalHold
+
+    h = HorizontalHold(max_lead_m=10.0)
+    assert h.advance(1.0, -0.5, 100.0, (2.0, 3.0)) == (2.0, 3.0)   # starts where it hovers
+    # the first command was in force for 0.1 s, then (0, 2) for 0.2 s
+    assert h.advance(0.0, 2.0, 100.1, (2.05, 2.98)) == pytest.approx((2.1, 2.95))
+    assert h.advance(0.0, 0.0, 100.3, (2.1, 3.3)) == pytest.approx((2.1, 3.35))
+    # a commanded zero holds the track where it is, whatever the vehicle's estimate does
+    assert h.advance(0.0, 0.0, 101.3, (2.0, 3.4)) == pytest.approx((2.1, 3.35))
+
+
+def test_the_track_never_leads_the_vehicle_by_more_than_the_lead():
+    from companion.flight.setpoint import HorizontalHold
+
+    h = HorizontalHold(max_lead_m=0.25)
+    h.advance(1.0, 0.0, 0.0, (0.0, 0.0))
+    # the vehicle did not move in 1 s at 1 m/s: the track stops 0.25 m ahead of it
+    assert h.advance(1.0, 0.0, 1.0, (0.0, 0.0)) == pytest.approx((0.25, 0.0))
+    # a reversal: the track comes back at the commanded speed from its clamped lead
+    assert h.advance(-1.0, 0.0, 1.1, (0.05, 0.0)) == pytest.approx((0.30, 0.0))
+    assert h.advance(-1.0, 0.0, 1.4, (0.1, 0.0)) == pytest.approx((0.0, 0.0))
+    # sideways too: the lead is a distance, not per axis
+    n, e = h.advance(1.0, 1.0, 3.0, (0.0, 0.0))
+    assert math.hypot(n, e) == pytest.approx(0.25)
+
+
+def test_no_position_or_no_lead_means_velocity_only_and_the_track_starts_over():
+    from companion.flight.setpoint import HorizontalHold
+
+    h = HorizontalHold(max_lead_m=0.5)
+    assert h.advance(1.0, 0.0, 0.0, None) is None
+    h.advance(1.0, 0.0, 1.0, (0.0, 0.0))
+    assert h.advance(1.0, 0.0, 2.0, (math.nan, 0.0)) is None
+    assert h.advance(0.0, 0.0, 3.0, (5.0, 5.0)) == (5.0, 5.0)    # restarted where the vehicle is
+    assert HorizontalHold(0.0).advance(1.0, 0.0, 0.0, (1.0, 1.0)) is None
+    with pytest.raises(ValueError, match="lead"):
+        HorizontalHold(-0.1)
+
+
+def test_a_track_goes_out_as_the_position_beside_the_velocity():
+    sp = compose(0.5, 0.0, 0.0, -1.5, 0.0, (1.25, -2.0))
+    assert sp.position_ned == (1.25, -2.0, -1.5)
+    sp = compose(0.5, 0.0, 0.1, None, 0.0, (1.25, -2.0))        # no altitude target yet
+    n, e, d = sp.position_ned
+    assert (n, e) == (1.25, -2.0) and math.isnan(d) and sp.down_m_s == 0.1
+    with pytest.raises(ValueError, match="track"):
+        compose(0.5, 0.0, 0.0, -1.5, 0.0, (math.nan, 0.0))
+
+
+def test_in_offboard_the_law_and_the_watchdog_send_the_track():
+    import threading
+
+    f = flight_with_target(-1.2)
+    f._tracking = True                       # as start_offboard leaves it
+    f.telemetry.local_ne = (1.0, 2.0)
+    f.set_velocity_world([0.5, 0.0])         # world x north
+    kind, pos, vel = f._offboard_blocking.sent[-1]
+    assert kind == "position_velocity" and pos == pytest.approx((1.0, 2.0, -1.2))
+    assert vel == pytest.approx((0.5, 0.0, 0.0))
+    t = threading.Thread(target=f.watchdog_zero, args=("test stall",))
+    t.start()
+    t.join(5)
+    kind, pos, vel = f._offboard_blocking.sent[-1]
+    # the watchdog's zero holds the track the law's command had reached
+    assert vel == (0.0, 0.0, 0.0) and pos[0] > 1.0 and pos[1] == pytest.approx(2.0)

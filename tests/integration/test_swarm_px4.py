@@ -197,34 +197,45 @@ def test_ctrl_c_sigterm_or_sigkill_to_the_launcher_ends_every_px4_it_started(px4
 
 # ------------------------------------------------------------------------------ mixed swarm
 
-def test_a_mixed_swarm_flies_px4_and_the_stub_and_reports_which_flew_what(px4_dir, tmp_path):
-    """One PX4 agent among three: the stub serves the other two, the summary names the PX4
-    agent's instance, pid and log; nothing is left running. Locating is not asked here."""
+def test_three_agents_of_the_flown_default_locate_two_on_px4_one_on_the_stub(px4_dir, tmp_path):
+    """Thesis test 1 as flown, three agents, the last two on PX4 and the first on the stub (the
+    thesis' mix of real and virtual drones): located with no collision, the summary names each
+    PX4 agent's instance, pid and log, and nothing is left running."""
     require_stack()
     from companion.swarm.cli import run_swarm
     from companion.swarm.launcher import SwarmOptions
     from companion.swarm.summary import summary_dict
 
     result = run_swarm(SwarmOptions(
-        scenario_path=SCENARIOS / "paper-test1-flight.yaml", agents=3, px4_agents=1,
-        px4_dir=px4_dir, px4_instances=instance_range(), run_dir=tmp_path / "run", timeout_s=20.0,
+        scenario_path=SCENARIOS / "paper-test1-flight.yaml", agents=3, px4_agents=2,
+        px4_dir=px4_dir, px4_instances=instance_range(), run_dir=tmp_path / "run", timeout_s=90.0,
         startup_timeout_s=START_TIMEOUT_S, land_timeout_s=90.0))
-    assert [v["agent"] for v in result.px4] == [3]
-    v = result.px4[0]
+    summary = summary_dict(result, result.eps_m)
+    assert result.located and not result.collision, {k: summary[k] for k in (
+        "max_final_centroid_error_m", "max_residual_speed_mps", "min_agent_separation_m", "collisions")}
+    assert summary["agent_collisions"] == 0 and summary["located"] == 1
+    assert summary["swarm"]["located_by"] in ("agents at rest", "centroid settled")
+    assert [v["agent"] for v in result.px4] == [2, 3]
     lo, hi = instance_range()
-    assert lo <= v["instance"] <= hi and v["system_id"] == v["instance"] + 1
-    assert Path(v["log"]).is_file() and px4.READY_TEXT in Path(v["log"]).read_text()
-    assert v["exit_code"] is not None and _wait_gone([v["pid"]]) == []
-    assert result.sitl_exit_code is not None  # the stub ran, for agents 1 and 2
+    for v in result.px4:
+        assert lo <= v["instance"] <= hi and v["system_id"] == v["instance"] + 1
+        assert Path(v["log"]).is_file() and px4.READY_TEXT in Path(v["log"]).read_text()
+        assert v["exit_code"] is not None
+    assert _wait_gone([v["pid"] for v in result.px4]) == []
+    assert result.sitl_exit_code is not None  # the stub ran, for agent 1
     status = result.notes.get("sitl_status_at_end")
     assert status and "error" not in status, status
-    summary = summary_dict(result, result.eps_m)
-    assert summary["swarm"]["px4"][0]["pid"] == v["pid"] and summary["swarm"]["px4_dir"] == str(px4_dir)
+    assert summary["swarm"]["px4"][0]["pid"] == result.px4[0]["pid"]
+    assert summary["swarm"]["px4_dir"] == str(px4_dir)
     cfg = (tmp_path / "run" / "drones" / "agent-3.yaml").read_text()
-    assert px4.agent_url(v["instance"]) in cfg and "origin:" in cfg
-    # the stub's agents carry the same world origin: the stub's georeference is the swarm's
+    assert px4.agent_url(result.px4[1]["instance"]) in cfg and "origin:" in cfg
+    # the stub's agent carries the same world origin: the stub's georeference is the swarm's
     stub_cfg = (tmp_path / "run" / "drones" / "agent-1.yaml").read_text()
     assert "origin:" in stub_cfg and "udpin://127.0.0.1:" in stub_cfg
+    # no false failsafe: no agent lost its link or stopped for a stale pose
+    for log in sorted((tmp_path / "run" / "logs").glob("agent-*.log")):
+        text = log.read_text()
+        assert "failsafe: STOP" not in text and "pose stale" not in text, log.name
 
 
 def test_an_instance_number_another_px4_takes_first_is_replaced_by_a_free_one(px4_dir, tmp_path,

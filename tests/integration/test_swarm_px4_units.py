@@ -289,3 +289,51 @@ def test_a_run_directory_given_again_gets_fresh_links_and_working_folders(tmp_pa
     (work / "parameters.bson").write_text("old")
     px4.fresh_dir(work)
     assert work.is_dir() and not any(work.iterdir())
+
+
+def test_a_settled_centroid_is_inside_the_tolerance_and_nets_no_more_than_rest_speed():
+    import numpy as np
+
+    from companion.swarm.trajectory import centroid_settled
+
+    t = np.arange(0.0, 10.0, 0.1)
+    target = (6.0, 0.0)
+    # hovering about the target: +-0.1 m of wander at 1 Hz, no net motion over the window
+    wander = np.stack([6.0 + 0.1 * np.sin(2 * np.pi * t), 0.1 * np.cos(2 * np.pi * t)], 1)
+    assert centroid_settled(t, wander, target, 0.4, 0.05, 5.0)
+    # drifting through the target at 0.1 m/s: always inside, but going somewhere
+    drift = np.stack([5.7 + 0.06 * t, np.zeros_like(t)], 1)
+    assert np.all(np.abs(drift[50:, 0] - 6.0) <= 0.4)
+    assert not centroid_settled(t, drift, target, 0.4, 0.05, 5.0)
+    # at rest, but one excursion outside the tolerance within the window
+    out = wander.copy()
+    out[70, 0] = 6.5
+    assert not centroid_settled(t, out, target, 0.4, 0.05, 5.0)
+    assert centroid_settled(t[:70], wander[:70], target, 0.4, 0.05, 5.0)
+    # a flight shorter than the window, or a gap in the centroid, is not settled
+    assert not centroid_settled(t[:40], wander[:40], target, 0.4, 0.05, 5.0)
+    gap = wander.copy()
+    gap[80] = np.nan
+    assert not centroid_settled(t, gap, target, 0.4, 0.05, 5.0)
+
+
+def test_only_a_swarm_with_px4_members_may_be_judged_by_its_settled_centroid():
+    import numpy as np
+
+    from companion.scenario import load_scenario
+    from companion.sim.metrics import evaluate_trajectory
+    from companion.swarm.launcher import _LocatedJudge
+
+    sc = load_scenario(SCENARIOS / "paper-test1-flight.yaml")
+    t = np.arange(0.0, 10.0, 0.1)
+    n = sc.agents.count
+    # every agent hovers 0.1 m about its place on a circle around the target, out of phase
+    ang = 2 * np.pi * np.arange(n) / n
+    base = np.stack([6.0 + 0.5 * np.cos(ang), 0.5 * np.sin(ang)], 1)
+    jitter = 0.1 * np.stack([np.sin(2 * np.pi * t[:, None] + ang), np.cos(2 * np.pi * t[:, None] + ang)], -1)
+    pos = base[None] + jitter
+    members = np.ones(n, bool)
+    m = evaluate_trajectory(sc, t, pos)
+    assert not m.located                      # each agent moves: not at rest by the simulator's rule
+    assert _LocatedJudge(sc).verdict(m, t, pos, members) is None
+    assert _LocatedJudge(sc, by_centroid=True).verdict(m, t, pos, members) == "centroid settled"

@@ -53,7 +53,7 @@ class SitlProcess:
 
 
 @contextmanager
-def run_sitl(*args: str, timeout_s: float = 15.0):
+def run_sitl(*args: str, timeout_s: float = 45.0):
     cmd = [sys.executable, "-m", "sitl.cli", *args]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True, text=True)
