@@ -5,8 +5,9 @@ its own MAVSDK connection and Zenoh session), waits until every agent is airborn
 the mesh, sends start, shows a live table, stops when the target is located or at the timeout,
 lands everyone, then prints the simulator's summary for the observed trajectories.
 
-Exit codes: 0 located with no collision; 1 not located, a collision, or the swarm could not be
-brought up; 2 a scenario it cannot use (the message names file, key and problem).
+Exit codes: 0 located with no collision (with an obstacle, or of two agents); 1 not located, a
+collision, or the swarm could not be brought up; 2 a scenario it cannot use (the message names
+file, key and problem).
 """
 
 from __future__ import annotations
@@ -81,6 +82,8 @@ def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
         verdict += " (centroid settled; agents hover about their places)"
     if result.collision:
         verdict += ", COLLISION"
+    if result.agent_collision:
+        verdict += ", AGENT COLLISION"
     on_px4 = f" ({len(result.px4)} on PX4 SITL)" if result.px4 else ""
     print(f"{sc.name}: {sc.agents.count} SITL agents{on_px4}, algorithm {sc.algorithm}: {verdict}")
     if result.wall_start_to_located_s is not None:
@@ -90,6 +93,14 @@ def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
           f"residual speed {m.residual_speed_mps:.3f} m/s")
     print(f"  min obstacle distance {m.min_obstacle_distance_m:.3f} m, "
           f"min agent separation {m.min_agent_separation_m:.3f} m")
+    truth = result.notes.get("px4_truth")
+    if truth:
+        def metres(v):
+            return "-" if v is None else f"{v:.3f} m"
+        print(f"  PX4 ground truth (agents {', '.join(map(str, truth['agents']))}): min obstacle distance "
+              f"{metres(truth['min_obstacle_distance_m'])}, min agent separation "
+              f"{metres(truth['min_agent_separation_m'])}"
+              f"{', COLLISION' if truth['collision'] or truth['agent_collision'] else ''}")
     for v in result.px4:
         print(f"  agent {v['agent']}: PX4 instance {v['instance']} (pid {v['pid']}, "
               f"exit {v['exit_code']}), log {v['log']}")

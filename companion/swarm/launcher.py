@@ -14,10 +14,12 @@ Sequence (each step bounded by a timeout, each failure a clear message):
 5. wait until every agent is alive on the mesh and ready (airborne, waiting for start),
    then send `start` (re-sent until every agent has left the waiting phase);
 6. watch: sample the trajectories, redraw the live table, stop when the target is located
-   (the simulator's own metrics on the observed track) or at the timeout;
+   (the simulator's own metrics on the observed track; with PX4 members, also a centroid
+   settled at the target) or at the timeout;
 7. send `land` (re-sent), wait for every agent to land and exit, SIGTERM (an agent lands on
    SIGTERM) then SIGKILL what is left, agents first, the autopilots (stub, PX4) last;
-8. evaluate the observed trajectories with the simulator's metrics and summary.
+8. evaluate the observed trajectories with the simulator's metrics and summary, and the PX4
+   vehicles' collisions again on SIH's ground truth.
 
 Steps 2-7 run inside try/finally around the ProcessSupervisor, so an exception, Ctrl-C or
 SIGTERM anywhere still ends every process this launcher started, each by its process group.
@@ -25,7 +27,8 @@ SIGTERM anywhere still ends every process this launcher started, each by its pro
 The stub's vehicles fly in its local frame, which is the world; the stub's global origin is
 PX4's default home, and the PX4 homes are placed around that same origin, so a mixed swarm
 shares one world. Whether agents located or collided is judged, for every vehicle alike, from
-the positions the agents publish on the mesh; the stub's own truth covers its vehicles only.
+the positions the agents publish on the mesh; the stub's own truth covers its vehicles, SIH's
+ground truth (read on each PX4's GCS link) the PX4 vehicles among themselves.
 """
 
 from __future__ import annotations
@@ -55,8 +58,9 @@ from companion.swarm.ports import SwarmPorts, allocate_swarm_ports
 from companion.swarm.procs import Child, ChildExited, ProcessSupervisor, parse_ready_line
 from companion.swarm.px4 import (
     DEFAULT_INSTANCES, Px4Build, Px4StartError, Px4Vehicle, allocate_instances, find_px4_build,
-    fresh_dir, link_px4_commands, plan_vehicles, px4_argv, px4_env, ready_line,
+    bound_udp_ports, fresh_dir, link_px4_commands, plan_vehicles, px4_argv, px4_env, ready_line,
 )
+from companion.swarm.px4_truth import Px4Truth, truth_judgement
 from companion.swarm.summary import any_collision, eps_for_scenario, evaluate_members
 from companion.swarm.table import AgentView, LiveDisplay, SwarmView
 from companion.swarm.trajectory import TrackRecorder, centroid_path, centroid_settled, centroid_speed
@@ -178,7 +182,8 @@ class SwarmResult:
     run_dir: Path | None
     error: str | None = None
     located: bool = False
-    collision: bool = False
+    collision: bool = False             # an agent and an obstacle
+    agent_collision: bool = False       # two agents closer than two agent radii
     metrics: Any = None                 # companion.sim.metrics.TrialMetrics
     eps_m: float | None = None          # [14], the default success tolerance
     summary: dict[str, Any] | None = None
@@ -300,6 +305,7 @@ class Launcher:
         sitl: Child | None = None
         agents: dict[int, Child] = {}
         px4: dict[int, Px4Vehicle] = {}
+        truth: Px4Truth | None = None
         try:
             if with_stub:
                 sitl = await self.sup.spawn(
@@ -309,6 +315,10 @@ class Launcher:
             if build is not None:
                 await self._start_px4(build, scenario, px4_indices, run_dir, px4)
             ready = await self._wait_autopilots(sitl, px4, ports, n) if with_stub or px4 else {}
+            if px4:
+                truth = Px4Truth(opts.origin)
+                for i, v in px4.items():
+                    truth.follow(i, bound_udp_ports(v.instance)["gcs"], v.system_id)
             natnet = natnet_from_ready(ready, n) if with_stub else None
             if opts.mocap_agents and natnet is None:
                 raise LaunchError("--mocap-agents needs the SITL world's virtual OptiTrack, "
@@ -354,7 +364,8 @@ class Launcher:
                 track = await self._fly(ctx)
                 if sitl is not None:
                     # The stub's truth covers its own vehicles only; PX4 vehicles are judged,
-                    # like every vehicle, from what their agents say on the mesh.
+                    # like every vehicle, from what their agents say on the mesh, and their
+                    # collisions again on SIH's ground truth (companion.swarm.px4_truth).
                     res.notes["sitl_status_at_end"] = await _sitl_status(ctx)
                 if res.wall_start_to_located_s is not None:
                     res.wall_launch_to_located_s = res.wall_launch_to_start_s + res.wall_start_to_located_s
@@ -371,11 +382,16 @@ class Launcher:
             # started outlives this call, PX4 instances included.
             await asyncio.shield(self.sup.stop_all())
             res.px4 = [v.summary() for _, v in sorted(px4.items())]
+            if truth is not None:
+                truth.close()
         res.sitl_exit_code = None if sitl is None else sitl.returncode
         res.agent_exit_codes = {p.agent_id: agents[p.index].returncode for p in plans}
         res.records = sorted(q for p in plans if p.records_dir.is_dir()
                              for q in p.records_dir.rglob("*") if q.is_file())
         self._evaluate(scenario, track)
+        if truth is not None and ctx.t_start is not None:
+            self._judge_truth(scenario, track, truth, {i: px4[i].agent_id for i in sorted(px4)},
+                              ctx.t_start)
         return res
 
     # ------------------------------------------------------------------------ autopilots
@@ -680,6 +696,28 @@ class Launcher:
             await self.sup.stop(still, grace_s=20.0)
 
     # ------------------------------------------------------------------------- evaluation
+    def _judge_truth(self, scenario: Scenario, track: TrackRecorder, truth: Px4Truth,
+                     agent_ids: dict[int, int], t_start: float) -> None:
+        """Collisions judged again on SIH's ground truth of the PX4 vehicles (among themselves
+        and with the obstacles): what the agents estimate is not where the vehicles are."""
+        res = self.result
+        times, _ = track.arrays()
+        if len(times) == 0:
+            return
+        indices = list(agent_ids)
+        positions = truth.positions_at(times + t_start, indices)
+        points, radii = _obstacle_points(scenario)
+        judged = truth_judgement(positions, points, radii, scenario.agents.agent_radius, times)
+        judged["agents"] = [agent_ids[i] for i in indices]
+        judged["samples"] = {str(agent_ids[i]): len(truth.tracks[i].times) for i in indices}
+        if truth.errors:
+            judged["errors"] = {str(agent_ids[i]): e for i, e in truth.errors.items()}
+        res.notes["px4_truth"] = judged
+        res.collision |= bool(judged["collision"])
+        res.agent_collision |= bool(judged["agent_collision"])
+        if res.collision or res.agent_collision:
+            res.exit_code = 1
+
     def _evaluate(self, scenario: Scenario, track: TrackRecorder) -> None:
         res = self.result
         times, positions = track.arrays()
@@ -697,7 +735,16 @@ class Launcher:
         res.located = located_by is not None
         res.notes["located_by"] = located_by
         res.collision = bool(metrics.collision) or any_collision(scenario, times, positions, eps)
-        res.exit_code = 0 if res.located and not res.collision else 1
+        res.agent_collision = bool(metrics.agent_collision)
+        # two agents closer than two agent radii collided as surely as an agent and an obstacle
+        res.exit_code = 0 if res.located and not res.collision and not res.agent_collision else 1
+
+
+def _obstacle_points(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The scenario's obstacle points (M, 2) [m] and their physical radii (M,) [m]."""
+    specs = scenario.obstacles or ()
+    points = np.array([o.at for o in specs], dtype=float).reshape(-1, 2)
+    return points, np.array([o.radius for o in specs], dtype=float)
 
 
 async def _sitl_status(ctx: SwarmContext) -> dict[str, Any] | None:

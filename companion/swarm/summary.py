@@ -85,6 +85,7 @@ def summary_dict(result, eps_m: float) -> dict[str, Any]:
         "located": result.located,
         "located_by": result.notes.get("located_by"),
         "collision": result.collision,
+        "agent_collision": result.agent_collision,
         "launch_to_start_s": _round(result.wall_launch_to_start_s),
         "start_to_offboard_s": _round(result.t_all_offboard_s),
         "start_to_located_s": _round(result.wall_start_to_located_s),
@@ -96,6 +97,8 @@ def summary_dict(result, eps_m: float) -> dict[str, Any]:
         # Agents that flew real PX4 SITL: instance, pid, home and PX4's own log, each.
         "px4_dir": None if result.px4_dir is None else str(result.px4_dir),
         "px4": list(result.px4),
+        # the same flight's closest approaches on SIH's ground truth (companion.swarm.px4_truth)
+        "px4_truth": result.notes.get("px4_truth"),
     }
     return summary
 

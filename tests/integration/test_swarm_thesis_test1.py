@@ -58,8 +58,8 @@ def test_thesis_test1_six_agents_locate_the_target_like_the_simulator(tmp_path):
     assert not result.collision, ctx
     # (no agent-collision check: chapter 2's law has no agent-to-agent avoidance, and its
     # agents merge in the simulator too; the flown default with the safety suite is checked in
-    # test_swarm_load.py)
-    assert result.exit_code == 0, ctx
+    # test_swarm_load.py. A merge is a collision all the same: the exit code says so.)
+    assert result.exit_code == (1 if result.agent_collision else 0), ctx
     assert result.agent_exit_codes == {i: 0 for i in range(1, 7)}, ctx
     for aid in range(1, 7):  # every agent landed and disarmed (its own journal says so)
         assert "landed and disarmed" in result.logs[f"agent-{aid}"].read_text(), ctx
