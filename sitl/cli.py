@@ -100,7 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "a vehicles file's 'autopilot:' keys override these per vehicle)")
     x.add_argument("--px4-like", action="store_true",
                    help="all of the below at once, with the noise measured on PX4 v1.16 SIH "
-                        f"(height {PX4_LIKE.gps_height_noise_m:g} m, horizontal {PX4_LIKE.ekf_position_noise_m:g} m)")
+                        f"(height {PX4_LIKE.gps_height_noise_m:g} m, horizontal {PX4_LIKE.ekf_position_noise_m:g} m, "
+                        f"velocity {PX4_LIKE.ekf_velocity_noise_mps:g} m/s)")
     x.add_argument("--px4-timings", action="store_true",
                    help=f"PX4's pace: {PX4_SPOOL_UP_S:g} s spool-up (after arming and the takeoff command), takeoff speed ramp (MPC_TKO_RAMP_T) and "
                         "done within NAV_MC_ALT_RAD, SIH's slow answer to offboard velocity setpoints, "
@@ -114,6 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="EKF-like height error (std [m], wanders over seconds): the ground and home are not at z = 0")
     x.add_argument("--ekf-position-noise", type=_metres, default=None, metavar="M",
                    help="EKF-like horizontal position error (std [m], wanders over seconds)")
+    x.add_argument("--ekf-velocity-noise", type=float, default=None, metavar="M/S",
+                   help="EKF-like horizontal velocity error (std [m/s], wanders over seconds); PX4 flies "
+                        "its velocity estimate, so a velocity setpoint drifts the vehicle by it")
     x.add_argument("--px4-streams", action="store_true",
                    help="PX4's extra API-link streams (HIGHRES_IMU, ODOMETRY, ATTITUDE_QUATERNION, ...)")
     n = p.add_argument_group("virtual OptiTrack (NatNet 4.1)")
@@ -178,6 +182,8 @@ def _autopilot(args) -> AutopilotProfile:
         changes["gps_height_noise_m"] = args.gps_height_noise
     if args.ekf_position_noise is not None:
         changes["ekf_position_noise_m"] = args.ekf_position_noise
+    if args.ekf_velocity_noise is not None:
+        changes["ekf_velocity_noise_mps"] = args.ekf_velocity_noise
     if args.px4_streams:
         changes["streams"] = "px4"
     return replace(ap, **changes)

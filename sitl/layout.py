@@ -11,7 +11,7 @@ Three sources, one result (:class:`Layout`):
   (command delay), ``sense_delay_s`` (sensing delay), ``accel_limit``, ``noise_std``, ``seed``.
   The autopilot keys are :class:`~sitl.profile.AutopilotProfile`'s (``timings: px4``,
   ``heartbeat_on_change``, ``acks_to_sender``, ``gps_height_noise_m``, ``ekf_position_noise_m``,
-  ``streams``), on top of the command line's.
+  ``ekf_velocity_noise_mps``, ``streams``), on top of the command line's.
 
 Every source takes ``autopilot``: the profile of every vehicle (a vehicles file's own
 ``autopilot`` keys go on top of it).

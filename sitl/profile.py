@@ -21,6 +21,9 @@ table in ``sitl/README.md``). Each difference can be switched on, per vehicle
   fusing SIH's noisy GPS altitude (height reference GPS) makes it: the ground reads a few
   decimetres off zero and home is not at z = 0 (:mod:`sitl.estimator`).
 - ``ekf_position_noise_m``: the same for the horizontal position.
+- ``ekf_velocity_noise_mps``: the same for the horizontal velocity estimate, which PX4 flies:
+  a velocity setpoint then moves the truth off by the error, and a vehicle commanded to stand
+  still drifts unless the setpoint also holds a position.
 - ``streams: px4``: PX4's extra streams on the API link (HIGHRES_IMU, ATTITUDE_QUATERNION,
   ODOMETRY, ALTITUDE, ...): about PX4's message and byte rates (measured in sitl/README.md).
 
@@ -51,6 +54,7 @@ class AutopilotProfile:
     acks_to_sender: bool = False
     gps_height_noise_m: float = 0.0       # stationary standard deviation of the height error [m]
     ekf_position_noise_m: float = 0.0     # the same, each horizontal axis [m]
+    ekf_velocity_noise_mps: float = 0.0   # the same for the horizontal velocity estimate [m/s]
     streams: str = "stub"                 # "stub" | "px4"
 
     def __post_init__(self) -> None:
@@ -58,10 +62,11 @@ class AutopilotProfile:
             raise ValueError(f"autopilot timings must be 'stub' or 'px4', got {self.timings!r}")
         if self.streams not in ("stub", "px4"):
             raise ValueError(f"autopilot streams must be 'stub' or 'px4', got {self.streams!r}")
-        for name in ("gps_height_noise_m", "ekf_position_noise_m"):
+        for name in ("gps_height_noise_m", "ekf_position_noise_m", "ekf_velocity_noise_mps"):
             v = getattr(self, name)
+            unit = "m/s" if name.endswith("mps") else "m"
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"autopilot {name} must be a finite number >= 0 [m], got {v!r}")
+                raise ValueError(f"autopilot {name} must be a finite number >= 0 [{unit}], got {v!r}")
         for name in ("heartbeat_on_change", "acks_to_sender"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"autopilot {name} must be true or false, got {getattr(self, name)!r}")
@@ -91,4 +96,5 @@ class AutopilotProfile:
 
 # ``--px4-like``: everything at once, noise as measured on PX4 v1.16 SIH (sitl/README.md).
 PX4_LIKE = AutopilotProfile(timings="px4", heartbeat_on_change=False, acks_to_sender=True,
-                            gps_height_noise_m=0.3, ekf_position_noise_m=0.2, streams="px4")
+                            gps_height_noise_m=0.3, ekf_position_noise_m=0.2,
+                            ekf_velocity_noise_mps=0.2, streams="px4")

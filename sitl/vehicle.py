@@ -103,7 +103,8 @@ class Vehicle:
         self.dyn: Dynamics = make_dynamics(config.dynamics, config.start)
         self.profile = config.autopilot
         seed = None if config.dynamics.seed is None else config.dynamics.seed + 7919 * config.index
-        self.estimator = EstimatorError(self.profile.ekf_position_noise_m, self.profile.gps_height_noise_m, seed)
+        self.estimator = EstimatorError(self.profile.ekf_position_noise_m, self.profile.gps_height_noise_m, seed,
+                                        self.profile.ekf_velocity_noise_mps)
         self.reply: Callable[[object], None] = out   # the world may answer only the sender
         self.armed = False
         self.armed_at = 0.0
@@ -163,8 +164,14 @@ class Vehicle:
     def local_ned(self, now: float) -> tuple[np.ndarray, np.ndarray]:
         """(position, velocity) in the shared world-aligned NED frame [m, m/s]."""
         p = frames.world_to_ned(self.estimated_position(now))
-        v = frames.world_velocity_to_ned(self.dyn.measured_velocity())
+        v = frames.world_velocity_to_ned(self.estimated_velocity())
         return p, v
+
+    def estimated_velocity(self) -> np.ndarray:
+        """World [m/s]: the truth off by the velocity estimate's error while airborne (on the
+        ground the estimate knows it stands still)."""
+        v = self.dyn.measured_velocity()
+        return v if self.on_ground else v + self.estimator.velocity_offset
 
     # ------------------------------------------------------------------ state helpers
 
@@ -611,6 +618,9 @@ class Vehicle:
             v_sp = self.v_cmd.copy()
         else:
             v_sp = self._apply_limits(v_req, dt)
+        if not self.on_ground:
+            # PX4 flies its velocity estimate: the truth answers the setpoint off by its error
+            v_sp = v_sp - self.estimator.velocity_offset
         v_before = self.dyn.velocity.copy()
         self._physics(dt, v_sp, now, lifting)
         self._auto_disarm(now)

@@ -275,3 +275,36 @@ def test_px4_timings_finish_the_takeoff_within_nav_mc_alt_rad_and_answer_offboar
     assert fast_height == pytest.approx(2.5, abs=0.1) and fast_speed > 0.95
     assert px4_height == pytest.approx(2.5 - 0.8, abs=0.1)        # NAV_MC_ALT_RAD
     assert 0.6 < px4_speed < 0.85                                   # PX4 SIH measured 0.6-0.8 m/s
+
+
+def test_ekf_velocity_noise_drifts_a_velocity_only_vehicle_and_a_held_track_stops_it():
+    def hover(hold: bool):
+        s = Sim(seed=4, ekf_velocity_noise_mps=0.3)
+        s.take_off()
+        s.run_until(lambda: False, 0.5, each=stream_zero)
+        assert s.cmd(M.MAV_CMD_DO_SET_MODE, 1, 6, 0) == M.MAV_RESULT_ACCEPTED
+        here, _ = s.v.local_ned(s.t)
+
+        def zero(sim):
+            if round(sim.t * 100) % 5 == 0:
+                # type mask: velocity only (x, y ignored) or position + velocity, z held
+                mask = 0x9C0 if hold else 0x9C3
+                sim.v.handle(wire(M.MAVLink_set_position_target_local_ned_message(
+                    0, 1, 1, M.MAV_FRAME_LOCAL_NED, mask, here[0], here[1], here[2], 0, 0, 0, 0, 0, 0, 0, 0)),
+                    sim.t)
+        start = s.v.dyn.measured_position()[:2].copy()
+        reported = []
+        s.run_until(lambda: False, 10.0, each=lambda sim: (zero(sim), reported.append(sim.v.local_ned(sim.t)[1][:2])))
+        drift = float(np.hypot(*(s.v.dyn.measured_position()[:2] - start)))
+        return drift, float(np.abs(np.array(reported[len(reported) // 2:])).max())
+
+    drift_velocity_only, reported_speed = hover(hold=False)
+    drift_held, _ = hover(hold=True)
+    # the estimate says it stands still while the truth drifts by the estimate's velocity error
+    assert reported_speed < 0.1
+    assert drift_velocity_only > 0.5
+    # the position in the setpoint holds the estimate, which stays with the truth
+    assert drift_held < 0.3 * drift_velocity_only
+    assert Sim(ekf_velocity_noise_mps=0.0).v.estimator.velocity_offset.tolist() == [0.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match="ekf_velocity_noise_mps"):
+        AutopilotProfile(ekf_velocity_noise_mps=-0.1)
