@@ -93,6 +93,11 @@ def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
           f"residual speed {m.residual_speed_mps:.3f} m/s")
     print(f"  min obstacle distance {m.min_obstacle_distance_m:.3f} m, "
           f"min agent separation {m.min_agent_separation_m:.3f} m")
+    pair = result.notes.get("closest_pair")
+    if pair:
+        print(f"  closest pair: agents {pair['agents'][0]} and {pair['agents'][1]}, "
+              f"{pair['separation_m']:.3f} m apart at t={pair['t_s']:.1f} s "
+              f"({pair['phases'][0] or '-'} / {pair['phases'][1] or '-'})")
     truth = result.notes.get("px4_truth")
     if truth:
         def metres(v):

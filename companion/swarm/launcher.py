@@ -61,9 +61,11 @@ from companion.swarm.px4 import (
     bound_udp_ports, fresh_dir, link_px4_commands, plan_vehicles, px4_argv, px4_env, ready_line,
 )
 from companion.swarm.px4_truth import Px4Truth, truth_judgement
-from companion.swarm.summary import any_collision, eps_for_scenario, evaluate_members
+from companion.swarm.summary import any_collision, eps_for_scenario, evaluate_members, fill_unheard
 from companion.swarm.table import AgentView, LiveDisplay, SwarmView
-from companion.swarm.trajectory import TrackRecorder, centroid_path, centroid_settled, centroid_speed
+from companion.swarm.trajectory import (
+    TrackRecorder, centroid_path, centroid_settled, centroid_speed, closest_pair,
+)
 
 # Thesis test 1 as it is flown: paper-test1 plus the chapter-3 non-collision (DESIGN section 2:
 # anything that flies runs the safety suite; without it agents merge along the barrier).
@@ -736,8 +738,25 @@ class Launcher:
         res.notes["located_by"] = located_by
         res.collision = bool(metrics.collision) or any_collision(scenario, times, positions, eps)
         res.agent_collision = bool(metrics.agent_collision)
+        closest = closest_pair(times, fill_unheard(positions)[:, members, :])
+        if closest is not None:
+            sep, t, i, j = closest
+            ids = [int(a) for a, m in zip(track.agent_ids, members) if m]
+            a, b = ids[i], ids[j]
+            res.notes["closest_pair"] = {
+                "separation_m": round(sep, 3), "t_s": round(t, 2), "agents": [a, b],
+                "phases": [_phase_at(res.phases.get(a, []), t), _phase_at(res.phases.get(b, []), t)]}
         # two agents closer than two agent radii collided as surely as an agent and an obstacle
         res.exit_code = 0 if res.located and not res.collision and not res.agent_collision else 1
+
+
+def _phase_at(history: list[tuple[float | None, str]], t: float) -> str | None:
+    """An agent's phase at mission time t from its (time, phase) changes."""
+    phase = None
+    for when, what in history:
+        if when is None or when <= t:
+            phase = what
+    return phase
 
 
 def _obstacle_points(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:

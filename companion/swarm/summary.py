@@ -86,6 +86,7 @@ def summary_dict(result, eps_m: float) -> dict[str, Any]:
         "located_by": result.notes.get("located_by"),
         "collision": result.collision,
         "agent_collision": result.agent_collision,
+        "closest_pair": result.notes.get("closest_pair"),
         "launch_to_start_s": _round(result.wall_launch_to_start_s),
         "start_to_offboard_s": _round(result.t_all_offboard_s),
         "start_to_located_s": _round(result.wall_start_to_located_s),

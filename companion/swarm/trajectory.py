@@ -95,6 +95,20 @@ def centroid_settled(times: np.ndarray, centroid: np.ndarray, target, tolerance_
     return bool(np.all(error <= tolerance_m) and net_speed <= rest_speed)
 
 
+def closest_pair(times: np.ndarray, positions: np.ndarray) -> tuple[float, float, int, int] | None:
+    """The closest two agents came over the track (T, N, 2) [m]: (separation [m], time [s],
+    i, j) with i < j column indices, or None with fewer than two agents or no finite pair."""
+    p = np.asarray(positions, dtype=float)
+    if p.ndim != 3 or p.shape[1] < 2 or len(p) == 0:
+        return None
+    iu = np.triu_indices(p.shape[1], 1)
+    d = np.linalg.norm(p[:, iu[0], :] - p[:, iu[1], :], axis=-1)   # (T, pairs)
+    if not np.isfinite(d).any():
+        return None
+    k, pair = np.unravel_index(int(np.nanargmin(np.where(np.isfinite(d), d, np.inf))), d.shape)
+    return float(d[k, pair]), float(np.asarray(times)[k]), int(iu[0][pair]), int(iu[1][pair])
+
+
 @dataclass(frozen=True)
 class PathDistance:
     """How far one centroid path stayed from a reference path [m].

@@ -373,3 +373,18 @@ def test_truth_is_interpolated_to_the_track_and_nan_outside_its_record():
     assert np.isnan(p[0, 0]).all() and np.isnan(p[3, 0]).all()
     assert p[1, 0] == pytest.approx([0.5, 1.0]) and p[2, 0] == pytest.approx([1.5, 2.0])
     assert np.isnan(p[:, 1]).all()                          # agent 1 has no truth at all
+
+
+def test_the_closest_pair_is_found_with_its_time():
+    import numpy as np
+
+    from companion.swarm.trajectory import closest_pair
+
+    t = np.arange(5) * 0.5
+    p = np.zeros((5, 3, 2))
+    p[:, 1, 0] = [2.0, 1.5, 0.3, 1.0, 2.0]      # agent 1 comes to 0.3 m of agent 0 at t = 1.0
+    p[:, 2, 1] = 5.0
+    assert closest_pair(t, p) == (pytest.approx(0.3), 1.0, 0, 1)
+    p[2, 1] = np.nan                             # an unheard sample is not a pair
+    assert closest_pair(t, p)[0] == pytest.approx(1.0)
+    assert closest_pair(t, p[:, :1]) is None
