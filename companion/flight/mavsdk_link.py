@@ -155,6 +155,7 @@ class MavsdkFlight:
         self.down_target_m: float | None = None   # the altitude target in local NED down [m]
         self._track = HorizontalHold(hold_lead_m)  # the horizontal track, once in offboard
         self._tracking = False
+        self._holding = False   # a failsafe's zero: stop where the brakes leave it, no track
         self._home = HomeDown()
         self._yaw_deg = 0.0       # hold the heading we had when offboard began [deg, NED]
         self._vision_sent = 0
@@ -409,7 +410,7 @@ class MavsdkFlight:
         from mavsdk.plugins.offboard import PositionNedYaw, VelocityNedYaw
 
         track = (self._track.advance(north, east, time.monotonic(), self.telemetry.local_ne)
-                 if self._tracking else None)
+                 if self._tracking and not self._holding else None)
         sp = compose(north, east, down, self.down_target_m, self._yaw_deg, track)
         velocity = VelocityNedYaw(sp.north_m_s, sp.east_m_s, sp.down_m_s, sp.yaw_deg)
         position = sp.position_ned
@@ -462,15 +463,25 @@ class MavsdkFlight:
         except ValueError as e:
             self.gate.zero()  # the last setpoint must not keep streaming
             raise NonFiniteVelocity(f"refused velocity {v_world!r}: {e}; sent zero") from e
+        self._holding = False
         return self.gate.command(float(ned[0]), float(ned[1]), float(ned[2]))
 
     def hold_velocity(self) -> bool:
-        """Zero velocity in offboard (our 'hold': we keep control and can resume)."""
+        """Zero velocity in offboard (our 'hold': we keep control and can resume). Velocity
+        only: the vehicle stops where its brakes leave it instead of being pulled back to the
+        track, and the track starts again from there when the law resumes."""
+        self._hold_here()
         return self.gate.zero()
 
     def watchdog_zero(self, reason: str) -> None:
-        """From any thread: zero velocity now and refuse the loop's setpoints afterwards."""
+        """From any thread: zero velocity now and refuse the loop's setpoints afterwards
+        (velocity only, as :meth:`hold_velocity`)."""
+        self._hold_here()
         self.gate.trip(reason)
+
+    def _hold_here(self) -> None:
+        self._holding = True
+        self._track.reset()
 
     def watchdog_land(self, reason: str) -> None:
         """From any thread (the event loop may be stuck): shut the gate and ask PX4 to LAND.

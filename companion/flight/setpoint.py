@@ -16,7 +16,9 @@ that estimate is off by a slowly wandering bias, so a velocity-only vehicle drif
 commanded zero never rests. The commanded velocity integrated over time is where the law means
 the vehicle to be; sent as the position beside the velocity feed-forward, PX4's position loop
 takes the bias out. The integrated track stays within a short lead of the vehicle, so that the
-correction can never outweigh the law (a reversal, a vehicle that cannot keep up).
+correction can never outweigh the law (a reversal, a vehicle that cannot keep up). A failsafe's
+zero (hold, the watchdog) goes out without the track: a stop must not pull the vehicle back to
+where the command stopped while its brakes carried it on.
 
 The NaN here is a *position* component that PX4 reads as "not controlled"; a velocity is never
 NaN (companion.flight.gate refuses one before it gets here).

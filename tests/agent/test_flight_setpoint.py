@@ -175,7 +175,7 @@ def test_a_track_goes_out_as_the_position_beside_the_velocity():
         compose(0.5, 0.0, 0.0, -1.5, 0.0, (math.nan, 0.0))
 
 
-def test_in_offboard_the_law_and_the_watchdog_send_the_track():
+def test_in_offboard_the_law_sends_the_track_and_a_failsafe_zero_does_not():
     import threading
 
     f = flight_with_target(-1.2)
@@ -185,9 +185,20 @@ def test_in_offboard_the_law_and_the_watchdog_send_the_track():
     kind, pos, vel = f._offboard_blocking.sent[-1]
     assert kind == "position_velocity" and pos == pytest.approx((1.0, 2.0, -1.2))
     assert vel == pytest.approx((0.5, 0.0, 0.0))
+    f.telemetry.local_ne = (1.01, 2.0)
+    f.set_velocity_world([0.5, 0.0])
+    kind, pos, vel = f._offboard_blocking.sent[-1]
+    assert pos[0] > 1.0 and pos[1] == pytest.approx(2.0)      # the track moves on with the command
+    # a failsafe's hold stops the vehicle where its brakes leave it: velocity only
+    f.hold_velocity()
+    kind, pos, vel = f._offboard_blocking.sent[-1]
+    assert vel == (0.0, 0.0, 0.0) and math.isnan(pos[0]) and math.isnan(pos[1]) and pos[2] == pytest.approx(-1.2)
+    # the law resumes: the track starts again where the vehicle is
+    f.telemetry.local_ne = (1.3, 2.1)
+    f.set_velocity_world([0.0, 0.0])
+    assert f._offboard_blocking.sent[-1][1][:2] == pytest.approx((1.3, 2.1))
     t = threading.Thread(target=f.watchdog_zero, args=("test stall",))
     t.start()
     t.join(5)
     kind, pos, vel = f._offboard_blocking.sent[-1]
-    # the watchdog's zero holds the track the law's command had reached
-    assert vel == (0.0, 0.0, 0.0) and pos[0] > 1.0 and pos[1] == pytest.approx(2.0)
+    assert vel == (0.0, 0.0, 0.0) and math.isnan(pos[0]) and math.isnan(pos[1])   # the watchdog's too
