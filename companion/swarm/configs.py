@@ -50,6 +50,7 @@ class AgentPlan:
     pose_source: str  # "autopilot" | "mocap"
     autopilot: str    # "stub" | "px4"
     autopilot_url: str
+    system_id: int    # the autopilot's MAVLink system id on that link
     zenoh_endpoint: str
     altitude_m: float
     config_path: Path
@@ -226,7 +227,7 @@ def write_drone_configs(
         plans.append(AgentPlan(
             index=i, agent_id=i + 1, name=f"V{i + 1}", pose_source=source,
             autopilot="stub" if link is None else "px4", autopilot_url=data["autopilot"]["url"],
-            zenoh_endpoint=ports.zenoh_endpoint(i),
+            system_id=int(data["autopilot"]["system_id"]), zenoh_endpoint=ports.zenoh_endpoint(i),
             altitude_m=default_altitude(i), config_path=path, records_dir=records,
         ))
     return plans
