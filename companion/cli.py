@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("companion.app.cli", "run the flight agent of one drone"),
     "swarm": ("companion.swarm.cli", "fly a virtual swarm: SITL world + one agent process per drone"),
     "mission": ("companion.mesh.mission_cli", "send start / stop / land to a running swarm"),
+    "records": ("companion.app.records_cli", "repair flight records a killed agent left unfinished"),
     "bench": ("companion.bench.cli", "run the benchmark suite"),
 }
 

@@ -12,9 +12,11 @@ with a JSON Schema, so Foxglove plots every field without a plug-in. Topics:
 
 Writing happens on a writer thread fed by a bounded queue, so a slow SD card never delays the
 control loop: ``record()`` only enqueues (a full queue drops the tick and counts it). Chunks
-are small (32 KiB, a couple of seconds of ticks) and flushed at least every second, so a
-crash or a power cut loses at most that much: :func:`read_records` reads a file that never got
-its summary (the process was killed) up to its last complete chunk.
+are small (32 KiB at most) and the one in progress is closed and written every second, so a
+crash or a power cut loses at most that second. Such a file has no summary or footer, which
+the standard MCAP reader starts from: :func:`read_records` reads it up to its last complete
+chunk, and :func:`repair_record` (``companion records repair``, which the swarm launcher runs
+on every record it collects) rewrites it so that any MCAP reader opens it.
 Vectors are lists in the world frame (x, y [, z]) [m] or [m/s]; times in seconds.
 """
 
@@ -22,9 +24,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import queue
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -163,7 +167,12 @@ class FlightRecorder:
                     except queue.Empty:
                         item = ()
                     if time.monotonic() - last_flush >= 1.0:
-                        f.flush()   # what the writer has handed over reaches the disk
+                        # the chunk in progress is closed and written: a killed agent's record
+                        # loses at most this second, not a whole chunk
+                        if hasattr(w, "flush"):
+                            w.flush()
+                        else:   # an mcap older than 1.6 cannot close a chunk early
+                            f.flush()
                         last_flush = time.monotonic()
                     if item is None:
                         break
@@ -212,4 +221,110 @@ def _read_unfinished(f) -> list:
     except Exception:  # the torn end of the file
         pass
     out.sort(key=lambda tm: tm[1].log_time)
+    return out
+
+
+# ---------------------------------------------------------------------------- repair
+
+COMPLETE = "complete"       # the standard reader opens it as it is
+REPAIRED = "repaired"       # its writer never finished it; rewritten with every complete message
+UNREADABLE = "unreadable"   # not even an MCAP header
+
+
+@dataclass(frozen=True)
+class RepairOutcome:
+    """What :func:`repair_record` found and did: the state, the messages the file now holds."""
+
+    path: Path
+    state: str      # COMPLETE | REPAIRED | UNREADABLE
+    messages: int
+    detail: str = ""
+
+    def describe(self) -> str:
+        text = f"{self.path}: {self.state}, {self.messages} messages"
+        return f"{text} ({self.detail})" if self.detail else text
+
+
+def _summary_messages(path: Path) -> int | None:
+    """The message count of a finished record (its summary, as the standard reader finds it),
+    or None when the standard reader cannot open it."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:   # a torn end parses as any record, or as none: the reader's errors vary
+        return None
+    if summary is None or summary.statistics is None:
+        return 0
+    return int(summary.statistics.message_count)
+
+
+def repair_record(path: str | Path) -> RepairOutcome:
+    """Make a flight record readable by the standard MCAP reader (``mcap.reader.make_reader``).
+
+    A record whose agent was killed (SIGKILL, a crash, a power cut) ends in the middle of a
+    chunk, without the summary and footer the standard reader starts from. Its complete
+    records are read in order (header, schemas, channels, metadata, messages) up to the first
+    broken one, and the file is rewritten with them and a summary, through a temporary file
+    and an atomic rename: an interrupted repair leaves the original. What the torn chunk held
+    is lost either way: no reader can tell its messages from its noise. A finished record is
+    left untouched."""
+    from mcap.records import Channel, Header, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+    from mcap.writer import Writer
+
+    path = Path(path)
+    count = _summary_messages(path)
+    if count is not None:
+        return RepairOutcome(path, COMPLETE, count)
+    header = None
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    records: list = []          # metadata and messages, in file order
+    end = "the file ends"
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Header):
+                    header = record
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, (Metadata, Message)):
+                    records.append(record)
+        except Exception as e:
+            end = f"torn end: {type(e).__name__}"
+    if header is None:
+        return RepairOutcome(path, UNREADABLE, 0, "no MCAP header")
+    tmp = path.with_name(path.name + ".repairing")
+    kept = 0
+    with open(tmp, "wb") as out:
+        w = Writer(out, chunk_size=32 * 1024)
+        w.start(profile=header.profile, library=header.library)
+        schema_ids = {old: w.register_schema(s.name, s.encoding, s.data) for old, s in schemas.items()}
+        channel_ids = {old: w.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0),
+                                               dict(c.metadata))
+                       for old, c in channels.items() if c.schema_id == 0 or c.schema_id in schema_ids}
+        for r in records:
+            if isinstance(r, Metadata):
+                w.add_metadata(r.name, dict(r.metadata))
+            elif r.channel_id in channel_ids:
+                w.add_message(channel_ids[r.channel_id], log_time=r.log_time, publish_time=r.publish_time,
+                              sequence=r.sequence, data=r.data)
+                kept += 1
+        w.add_metadata("companion.repaired", {
+            "why": "the writer ended without finishing the file (killed, crashed or lost power)",
+            "messages_kept": str(kept), "end": end})
+        w.finish()
+    os.replace(tmp, path)
+    return RepairOutcome(path, REPAIRED, kept, f"{end}; every complete message kept")
+
+
+def records_in(paths: list[str | Path]) -> list[Path]:
+    """The ``.mcap`` files named, and those under the directories named (sorted)."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        out.extend(sorted(p.rglob("*.mcap")) if p.is_dir() else [p])
     return out

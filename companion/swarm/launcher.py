@@ -51,6 +51,7 @@ from companion.swarm.configs import (
     AgentPlan, AutopilotLink, resize_scenario, validate_drone_config, write_drone_configs,
 )
 from companion.swarm.observer import ObservedState, SwarmObserver
+from companion.swarm.orphan import LandingOutcome, land_vehicle
 from companion.swarm.ports import SwarmPorts, allocate_swarm_ports
 from companion.swarm.procs import Child, ChildExited, ProcessSupervisor, parse_ready_line
 from companion.swarm.px4 import (
@@ -265,6 +266,8 @@ class Launcher:
         self.observer_factory = observer_factory
         self.result = SwarmResult(exit_code=1, scenario=None, run_dir=None)
         self._px4_launch: tuple[Px4Build, Path] | None = None  # build folder, binary to start
+        self._landing_tasks: dict[int, asyncio.Future[LandingOutcome]] = {}  # by agent index
+        self.landings: dict[int, LandingOutcome] = {}  # the launcher's landings, by agent index
 
     def say(self, text: str) -> None:
         if self.display is not None:
@@ -298,6 +301,7 @@ class Launcher:
         sitl: Child | None = None
         agents: dict[int, Child] = {}
         px4: dict[int, Px4Vehicle] = {}
+        plans: list[AgentPlan] = []
         try:
             if with_stub:
                 sitl = await self.sup.spawn(
@@ -359,7 +363,14 @@ class Launcher:
                 await self._land(ctx)
                 res.notes.update(ctx.notes)
             finally:
-                await asyncio.shield(self.sup.stop_all())  # agents land, then the autopilots stop
+                task = asyncio.current_task()
+                if task is not None and task.cancelling():
+                    self.say(f"[swarm] interrupted: every agent lands (SIGTERM; SIGKILL after "
+                             f"{self.sup.grace_s:.0f} s), then the autopilots stop; "
+                             "Ctrl-C again ends everything at once")
+                # agents land, the launcher lands what a dead agent left in the air, then the
+                # autopilots stop
+                await asyncio.shield(self._end_agents(plans, agents))
                 stats = getattr(observer, "stats", None)
                 if stats is not None:
                     res.notes["observer_mesh_stats"] = stats
@@ -369,10 +380,15 @@ class Launcher:
             # started outlives this call, PX4 instances included.
             await asyncio.shield(self.sup.stop_all())
             res.px4 = [v.summary() for _, v in sorted(px4.items())]
+            # also after Ctrl-C: every record is readable when the launcher returns
+            res.records = sorted(q for p in plans if p.records_dir.is_dir()
+                                 for q in p.records_dir.rglob("*") if q.is_file())
+            self._repair_records(res.records)
+            res.notes["launcher_landings"] = {
+                plans[i].agent_id: {"outcome": o.outcome, "detail": o.detail, "seconds": round(o.seconds, 2)}
+                for i, o in sorted(self.landings.items())}
         res.sitl_exit_code = None if sitl is None else sitl.returncode
-        res.agent_exit_codes = {p.agent_id: agents[p.index].returncode for p in plans}
-        res.records = sorted(q for p in plans if p.records_dir.is_dir()
-                             for q in p.records_dir.rglob("*") if q.is_file())
+        res.agent_exit_codes = {p.agent_id: agents[p.index].returncode for p in plans if p.index in agents}
         self._evaluate(scenario, track)
         return res
 
@@ -594,6 +610,8 @@ class Launcher:
                         lost.add(v.name)
                         self.say(f"[swarm] t={t:.1f} s: PX4 instance {v.instance} (agent "
                                  f"{v.agent_id}) exited with code {v.child.returncode}")
+                for p in ctx.plans:
+                    self._land_if_orphaned(p, ctx.agents.get(p.index), f"t={t:.1f} s")
                 if not any(c.alive for c in ctx.agents.values()):
                     self.say("[swarm] every agent process has exited")
                     break
@@ -676,6 +694,56 @@ class Launcher:
             self.say(f"[swarm] {len(still)} agent(s) still running after the land command: "
                      f"SIGTERM ({', '.join(c.name for c in still)})")
             await self.sup.stop(still, grace_s=20.0)
+
+    # ------------------------------------------------------------------- dead agents' vehicles
+    def _land_if_orphaned(self, plan: AgentPlan, child: Child | None, when: str) -> None:
+        """An agent that ended other than cleanly may have left its vehicle in the air (killed,
+        crashed, or let go of it): land it through the agent's own autopilot link, once.
+        A clean exit (0) is an agent that landed its vehicle, or never took it."""
+        if child is None or child.alive or child.returncode == 0 or plan.index in self._landing_tasks:
+            return
+        code = child.returncode
+        how = f"was killed by signal {-code}" if code is not None and code < 0 else f"exited with code {code}"
+        self.say(f"[swarm] {when}: agent {plan.agent_id} {how}: the launcher lands its vehicle "
+                 f"({plan.autopilot_url}, system {plan.system_id})")
+        task = asyncio.ensure_future(asyncio.to_thread(land_vehicle, plan.autopilot_url, plan.system_id))
+
+        def report(t: asyncio.Future[LandingOutcome]) -> None:
+            if t.cancelled():
+                return
+            outcome = t.result()
+            self.landings[plan.index] = outcome
+            self.say(f"[swarm] agent {plan.agent_id}'s vehicle, landed by the launcher: {outcome.describe()}")
+
+        task.add_done_callback(report)
+        self._landing_tasks[plan.index] = task
+
+    async def _end_agents(self, plans: list[AgentPlan], agents: dict[int, Child]) -> None:
+        """Stop every agent (each lands on SIGTERM; SIGKILL after the grace period), land what
+        the dead ones left in the air, then stop everything else (the autopilots)."""
+        await self.sup.stop(list(agents.values()))
+        for p in plans:
+            self._land_if_orphaned(p, agents.get(p.index), "at the end")
+        if self._landing_tasks:
+            await asyncio.gather(*self._landing_tasks.values(), return_exceptions=True)
+        await self.sup.stop_all()
+
+    def _repair_records(self, records: list[Path]) -> None:
+        """Every flight record readable by the standard MCAP reader: a killed agent's (no
+        footer) is rewritten with what it holds (companion.app.records.repair_record)."""
+        from companion.app.records import COMPLETE, repair_record
+
+        repaired = []
+        for path in records:
+            if path.suffix != ".mcap":
+                continue
+            outcome = repair_record(path)
+            if outcome.state != COMPLETE:
+                repaired.append({"record": str(path), "state": outcome.state,
+                                 "messages": outcome.messages, "detail": outcome.detail})
+                self.say(f"[swarm] flight record {path.name} was not finished by its agent: "
+                         f"{outcome.state}, {outcome.messages} messages ({outcome.detail})")
+        self.result.notes["records_repaired"] = repaired
 
     # ------------------------------------------------------------------------- evaluation
     def _evaluate(self, scenario: Scenario, track: TrackRecorder) -> None:

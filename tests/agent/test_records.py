@@ -71,3 +71,78 @@ def test_a_killed_writer_leaves_a_readable_record(tmp_path):
     assert len(ticks) > 100
     assert ticks[50]["position"] == [0.5, 0.0, 1.0]
     assert len([m for topic, m in read_records(rec.path) if topic == "/agent/tick"]) == 400
+
+
+def _standard_reader_messages(path) -> list:
+    """Every (topic, schema name, message) as the standard MCAP reader gives them."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [(c.topic, s.name if s else None, m) for s, c, m in make_reader(f).iter_messages()]
+
+
+def test_repair_makes_a_killed_writers_record_readable_by_the_standard_reader(tmp_path):
+    """The file as a SIGKILL leaves it (copied while the writer is open): the standard reader
+    refuses it; after repair it reads every complete message, with its schemas and metadata."""
+    import shutil
+    import time
+
+    import pytest
+    from mcap.reader import make_reader
+
+    from companion.app.records import REPAIRED, repair_record
+
+    rec = FlightRecorder(tmp_path / "live", "s", 1, metadata={"scenario": "lab-1"})
+    for k in range(400):
+        rec.record({"t": k * 0.05, "position": [k * 0.01, 0.0, 1.0], "reasons": ["x" * 100]})
+    rec.event("offboard: flying the control law", 0.0)
+    time.sleep(1.6)                # the writer's once-a-second flush
+    killed = tmp_path / "killed.mcap"
+    shutil.copy(rec.path, killed)
+    rec.close()
+    flushed = [m for topic, m in read_records(killed) if topic == "/agent/tick"]
+    assert len(flushed) > 100
+    with pytest.raises(Exception):
+        _standard_reader_messages(killed)
+
+    outcome = repair_record(killed)
+    assert outcome.state == REPAIRED and outcome.messages >= len(flushed), outcome
+    msgs = _standard_reader_messages(killed)
+    ticks = [json.loads(m.data) for topic, _, m in msgs if topic == "/agent/tick"]
+    assert [t["t"] for t in ticks] == [t["t"] for t in flushed]   # every complete tick, in order
+    assert {(topic, schema) for topic, schema, _ in msgs} <= {
+        ("/agent/tick", "companion.AgentTick"), ("/agent/event", "companion.AgentEvent")}
+    with open(killed, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["companion"] == {"scenario": "lab-1"}
+    assert meta["companion.repaired"]["messages_kept"] == str(outcome.messages)
+    assert not list(tmp_path.glob("*.repairing"))
+
+
+def test_repair_leaves_a_finished_record_untouched_and_names_an_unreadable_file(tmp_path):
+    from companion.app.records import COMPLETE, UNREADABLE, repair_record
+
+    rec = FlightRecorder(tmp_path, "s", 1)
+    rec.record({"t": 0.0})
+    rec.event("landed and disarmed", 1.0)
+    rec.close()
+    before = rec.path.read_bytes()
+    outcome = repair_record(rec.path)
+    assert (outcome.state, outcome.messages) == (COMPLETE, 2)
+    assert rec.path.read_bytes() == before
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    assert repair_record(junk).state == UNREADABLE
+
+
+def test_records_repair_command_reports_each_file_and_exits_by_the_worst(tmp_path, capsys):
+    from companion.cli import main
+
+    rec = FlightRecorder(tmp_path / "run", "s", 1)
+    rec.record({"t": 0.0})
+    rec.close()
+    assert main(["records", "repair", str(tmp_path / "run")]) == 0
+    assert f"{rec.path}: complete, 1 messages" in capsys.readouterr().out
+    (tmp_path / "run" / "junk.mcap").write_bytes(b"junk")
+    assert main(["records", "repair", str(tmp_path / "run")]) == 1
+    assert main(["records", "repair", str(tmp_path / "nowhere")]) == 2

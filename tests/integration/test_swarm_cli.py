@@ -60,29 +60,87 @@ def test_swarm_command_prints_the_simulator_summary_and_writes_its_plots(tmp_pat
     assert not _processes_mentioning(str(run_dir))
 
 
+def _far_target(tmp_path):
+    """Thesis test 1 with its target far away: the swarm is still flying when the test is done
+    with it (it would locate the shipped target about as soon as the kill is handled)."""
+    path = thesis_test1(tmp_path)
+    text = path.read_text(encoding="utf-8")
+    assert "target: [6.0, 0.0]" in text
+    path.write_text(text.replace("target: [6.0, 0.0]", "target: [30.0, 0.0]"), encoding="utf-8")
+    return path
+
+
+def _stub_status(run_dir) -> dict:
+    """The stub's own truth (its control port, from its ready line in its log)."""
+    from sitl.faults import query_status
+    from companion.swarm.procs import parse_ready_line
+
+    for line in (run_dir / "logs" / "sitl.log").read_text().splitlines():
+        ready = parse_ready_line(line)
+        if ready:
+            return query_status(int(ready["control_port"]))
+    raise AssertionError("no ready line in the stub's log")
+
+
 @pytest.mark.slow
-@pytest.mark.timeout(120)
-def test_ctrl_c_in_flight_lands_and_ends_every_process(tmp_path):
+@pytest.mark.timeout(150)
+def test_a_killed_agent_is_landed_by_the_launcher_and_ctrl_c_lands_every_other(tmp_path):
+    """Three agents: agent 3 is SIGKILLed in flight, and the launcher lands its vehicle through
+    the stub (the stub's own state shows it down); then Ctrl-C: agents 1 and 2 land on the
+    launcher's SIGTERM, within its grace period, and every process ends."""
     require_stack()
     run_dir = tmp_path / "run"
-    proc = _start([str(thesis_test1(tmp_path)), "--agents", "2", "--timeout", "60",
+    proc = _start([str(_far_target(tmp_path)), "--agents", "3", "--timeout", "60",
                    "--run-dir", str(run_dir)])
-    try:
-        deadline = time.monotonic() + 60
-        seen = ""
-        while "every agent flying offboard" not in seen:
+
+    def read_until(text: str, seconds: float) -> str:
+        nonlocal seen
+        deadline = time.monotonic() + seconds
+        while text not in seen:
             line = proc.stderr.readline()
-            assert line and time.monotonic() < deadline, seen[-2000:]
+            assert line and time.monotonic() < deadline, (text, seen[-3000:])
             seen += line
+        return seen
+
+    seen = ""
+    try:
+        read_until("every agent flying offboard", 90)
         ours = _processes_mentioning(str(run_dir))
-        assert len(ours) >= 3, ours  # the world and two agents are running
+        assert len(ours) >= 4, ours  # the world and three agents are running
+        [agent3] = [pid for pid, cmd in ours if "agent-3.yaml" in cmd]
+        os.killpg(agent3, signal.SIGKILL)
+        read_until("agent 3's vehicle, landed by the launcher", 40)
+        landed_line = [x for x in seen.splitlines() if "agent 3's vehicle, landed by the launcher" in x][0]
+        assert "landed by the launcher: landed" in landed_line, landed_line
+        truth = _stub_status(run_dir)["vehicles"][2]
+        assert truth["on_ground"] or not truth["armed"], truth
+        t_int = time.monotonic()
         os.kill(proc.pid, signal.SIGINT)
         out, err = proc.communicate(timeout=60)
+        ended_s = time.monotonic() - t_int
         assert proc.returncode == 130, (out, err[-2000:])
         assert "interrupted" in err
         assert not _processes_mentioning(str(run_dir))
     finally:
         _kill(proc)
+    from companion.swarm.cli import AGENT_LAND_GRACE_S
+
+    assert ended_s < AGENT_LAND_GRACE_S, ended_s  # nobody waited for the SIGKILL
     for aid in (1, 2):  # SIGTERM from the launcher: each agent landed before exiting
         log = (run_dir / "logs" / f"agent-{aid}.log").read_text()
         assert "landed and disarmed" in log, log[-2000:]
+    # every record reads with the standard MCAP reader: the two that ended on Ctrl-C were
+    # finished by their agents, the killed one was repaired by the launcher
+    from mcap.reader import make_reader
+
+    unfinished = [x for x in err.splitlines() if "was not finished by its agent" in x]
+    assert len(unfinished) == 1 and "agent3" in unfinished[0] and ": repaired," in unfinished[0], unfinished
+    records = sorted((run_dir / "records").rglob("*.mcap"))
+    assert len(records) == 3, records
+    for path in records:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            topics = {c.topic for _, c, _ in reader.iter_messages()}
+        assert "/agent/event" in topics, (path, topics)
+        if "agent3" not in path.name:
+            assert "/agent/tick" in topics, (path, topics)
