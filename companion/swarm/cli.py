@@ -80,7 +80,14 @@ def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
     if result.collision:
         verdict += ", COLLISION"
     on_px4 = f" ({len(result.px4)} on PX4 SITL)" if result.px4 else ""
-    print(f"{sc.name}: {sc.agents.count} SITL agents{on_px4}, algorithm {sc.algorithm}: {verdict}")
+    dropped = summary["swarm"].get("dropped_out") or []
+    counted = ""
+    if dropped:  # the verdict is the others': say who they are and who is not in it
+        k = sc.agents.count - len(dropped)
+        counted = f", judged on the {k} that flew to the end ({', '.join(map(str, summary['swarm']['counted']))})"
+    print(f"{sc.name}: {sc.agents.count} SITL agents{on_px4}, algorithm {sc.algorithm}: {verdict}{counted}")
+    for d in dropped:
+        print(f"  dropped out: agent {d['agent']}: {d['why']}")
     if result.wall_start_to_located_s is not None:
         print(f"  time to locate: {result.wall_start_to_located_s:.1f} s after start "
               f"({result.wall_launch_to_located_s:.1f} s after launch)")

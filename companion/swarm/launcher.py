@@ -53,7 +53,7 @@ from companion.swarm.configs import (
 from companion.swarm.observer import ObservedState, SwarmObserver
 from companion.swarm.orphan import LandingOutcome, land_vehicle
 from companion.swarm.ports import SwarmPorts, allocate_swarm_ports
-from companion.swarm.procs import Child, ChildExited, ProcessSupervisor, parse_ready_line
+from companion.swarm.procs import Child, ChildExited, ProcessSupervisor, describe_exit, parse_ready_line
 from companion.swarm.px4 import (
     DEFAULT_INSTANCES, Px4Build, Px4StartError, Px4Vehicle, allocate_instances, find_px4_build,
     fresh_dir, link_px4_commands, plan_vehicles, px4_argv, px4_env, ready_line,
@@ -186,6 +186,7 @@ class SwarmResult:
     members: np.ndarray | None = None   # (N,) bool: agents counted for "located"
     wall_launch_to_start_s: float | None = None
     t_all_offboard_s: float | None = None  # mission time when every agent was flying offboard
+    t_flight_end_s: float | None = None    # mission time when the flight ended (located, timeout, ...)
     wall_start_to_located_s: float | None = None
     wall_launch_to_located_s: float | None = None
     phases: dict[int, list[tuple[float | None, str]]] = field(default_factory=dict)
@@ -268,6 +269,7 @@ class Launcher:
         self._px4_launch: tuple[Px4Build, Path] | None = None  # build folder, binary to start
         self._landing_tasks: dict[int, asyncio.Future[LandingOutcome]] = {}  # by agent index
         self.landings: dict[int, LandingOutcome] = {}  # the launcher's landings, by agent index
+        self._exits_said: set[int] = set()  # agent indices whose exit the launcher announced
 
     def say(self, text: str) -> None:
         if self.display is not None:
@@ -627,6 +629,7 @@ class Launcher:
                             outcome, asyncio.CancelledError):
                         raise outcome
         self.result.members = self._members(ctx, ctx.observer.latest(), time.monotonic())
+        self.result.t_flight_end_s = round(ctx.mission_time(), 2)
         return track
 
     def _members(self, ctx: SwarmContext, states: dict[int, ObservedState], now: float) -> np.ndarray:
@@ -664,6 +667,7 @@ class Launcher:
                 loop_hz=st.loop_hz if st else None,
                 age_s=now - st.received_at if st else None,
                 alive=ctx.agents[p.index].alive,
+                gone=describe_exit(ctx.agents[p.index].returncode),
             ))
         err = speed = None
         if track is not None and len(track) and members is not None and members.any():
@@ -696,16 +700,21 @@ class Launcher:
             await self.sup.stop(still, grace_s=20.0)
 
     # ------------------------------------------------------------------- dead agents' vehicles
-    def _land_if_orphaned(self, plan: AgentPlan, child: Child | None, when: str) -> None:
+    def _land_if_orphaned(self, plan: AgentPlan, child: Child | None, when: str,
+                          announce_clean: bool = True) -> None:
         """An agent that ended other than cleanly may have left its vehicle in the air (killed,
         crashed, or let go of it): land it through the agent's own autopilot link, once.
         A clean exit (0) is an agent that landed its vehicle, or never took it."""
-        if child is None or child.alive or child.returncode == 0 or plan.index in self._landing_tasks:
+        if child is None or child.alive or plan.index in self._landing_tasks:
             return
-        code = child.returncode
-        how = f"was killed by signal {-code}" if code is not None and code < 0 else f"exited with code {code}"
-        self.say(f"[swarm] {when}: agent {plan.agent_id} {how}: the launcher lands its vehicle "
-                 f"({plan.autopilot_url}, system {plan.system_id})")
+        if child.returncode == 0:
+            if announce_clean and plan.index not in self._exits_said:
+                self._exits_said.add(plan.index)
+                self.say(f"[swarm] {when}: agent {plan.agent_id} {describe_exit(0)}")
+            return
+        self._exits_said.add(plan.index)
+        self.say(f"[swarm] {when}: agent {plan.agent_id} {describe_exit(child.returncode)}: the "
+                 f"launcher lands its vehicle ({plan.autopilot_url}, system {plan.system_id})")
         task = asyncio.ensure_future(asyncio.to_thread(land_vehicle, plan.autopilot_url, plan.system_id))
 
         def report(t: asyncio.Future[LandingOutcome]) -> None:
@@ -713,7 +722,7 @@ class Launcher:
                 return
             outcome = t.result()
             self.landings[plan.index] = outcome
-            self.say(f"[swarm] agent {plan.agent_id}'s vehicle, landed by the launcher: {outcome.describe()}")
+            self.say(f"[swarm] the launcher's landing of agent {plan.agent_id}'s vehicle: {outcome.describe()}")
 
         task.add_done_callback(report)
         self._landing_tasks[plan.index] = task
@@ -723,7 +732,7 @@ class Launcher:
         the dead ones left in the air, then stop everything else (the autopilots)."""
         await self.sup.stop(list(agents.values()))
         for p in plans:
-            self._land_if_orphaned(p, agents.get(p.index), "at the end")
+            self._land_if_orphaned(p, agents.get(p.index), "at the end", announce_clean=False)
         if self._landing_tasks:
             await asyncio.gather(*self._landing_tasks.values(), return_exceptions=True)
         await self.sup.stop_all()

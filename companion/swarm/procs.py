@@ -39,6 +39,19 @@ def _end_with_parent() -> None:
 _STREAM_LIMIT = 1 << 20  # a JSON ready line with many vehicles can be long
 
 
+def describe_exit(returncode: int | None) -> str:
+    """How a child ended, in words: "running", "exited with code N", "killed by signal N"."""
+    if returncode is None:
+        return "running"
+    if returncode < 0:
+        try:
+            name = signal.Signals(-returncode).name
+        except ValueError:
+            name = f"signal {-returncode}"
+        return f"killed by {name}"
+    return f"exited with code {returncode}"
+
+
 class ChildExited(RuntimeError):
     """A child ended while we were waiting for something from it."""
 

@@ -69,6 +69,40 @@ def any_collision(scenario: Scenario, times: np.ndarray, positions: np.ndarray, 
     return bool(evaluate_trajectory(scenario, times, fill_unheard(positions), eps_m=eps_m).collision)
 
 
+def dropouts(result) -> list[dict[str, Any]]:
+    """The agents the verdict did not count (``result.members`` False at the end of the
+    flight), each with why: how its process ended, the last phase it was seen in while the
+    flight lasted, and what the launcher's landing of its vehicle found."""
+    from companion.swarm.procs import describe_exit
+
+    if result.members is None:
+        return []
+    landings = result.notes.get("launcher_landings") or {}
+    t_end = result.t_flight_end_s
+    out = []
+    for index, counted in enumerate(result.members):
+        if counted:
+            continue
+        agent = index + 1
+        seen = [(t, phase) for t, phase in result.phases.get(agent, [])
+                if t is None or t_end is None or t <= t_end]
+        code = result.agent_exit_codes.get(agent)
+        parts = [describe_exit(code) if code is not None else "still running at the end"]
+        if seen:
+            t, phase = seen[-1]
+            parts.append(f"last seen {phase}" + (f" at t={t:.1f} s" if t is not None else " before the start"))
+        else:
+            parts.append("never heard on the mesh")
+        if code is None or code == 0:
+            if seen and seen[-1][1] not in ("landing", "landed"):
+                parts.append("its state stopped arriving")
+        landing = landings.get(agent)
+        if landing is not None:
+            parts.append(f"the launcher's landing of its vehicle: {landing['outcome']} ({landing['detail']})")
+        out.append({"agent": agent, "why": "; ".join(parts)})
+    return out
+
+
 def summary_dict(result, eps_m: float) -> dict[str, Any]:
     """`companion sim --json`'s object (H1's summarize, plus `file`), and a `swarm` entry."""
     from companion.sim.metrics import summarize
@@ -86,6 +120,10 @@ def summary_dict(result, eps_m: float) -> dict[str, Any]:
         "start_to_located_s": _round(result.wall_start_to_located_s),
         "launch_to_located_s": _round(result.wall_launch_to_located_s),
         "agents_counted": None if result.members is None else int(result.members.sum()),
+        "counted": None if result.members is None else [i + 1 for i, m in enumerate(result.members) if m],
+        "dropped_out": dropouts(result),
+        "launcher_landings": {str(k): v for k, v in (result.notes.get("launcher_landings") or {}).items()},
+        "records_repaired": list(result.notes.get("records_repaired") or []),
         "agent_exit_codes": {str(k): v for k, v in result.agent_exit_codes.items()},
         "run_dir": str(result.run_dir),
         "records": [str(p) for p in result.records],

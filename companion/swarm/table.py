@@ -30,6 +30,7 @@ class AgentView:
     loop_hz: float | None = None
     age_s: float | None = None
     alive: bool = True
+    gone: str = ""      # how its process ended, once it has (e.g. "killed by SIGKILL")
 
 
 @dataclass(frozen=True)
@@ -61,36 +62,49 @@ def render_table(agents: list[AgentView], swarm: SwarmView) -> list[str]:
         f" (tolerance {_fmt(swarm.tolerance_m, '.2f')})  "
         f"speed {_fmt(swarm.centroid_speed_mps, '.2f')} m/s"
     )
-    rows = [
-        (
-            a.agent_id if a.alive else f"{a.agent_id} (gone)",
-            a.phase,
-            a.modes or "-",
-            _fmt(a.distance_m, ".2f"),
-            _fmt(a.neighbours, "d"),
-            _fmt(a.loop_hz, ".1f"),
-            _fmt(a.age_s, ".1f"),
-        )
-        for a in agents
-    ]
+    rows = []
+    for a in agents:
+        if a.alive:
+            rows.append((a.agent_id, a.phase, a.modes or "-", _fmt(a.distance_m, ".2f"),
+                         _fmt(a.neighbours, "d"), _fmt(a.loop_hz, ".1f"), _fmt(a.age_s, ".1f")))
+        else:  # its last state is history: the row says what ended it, not stale numbers
+            rows.append((a.agent_id, f"gone: {a.gone or 'exited'} (last {a.phase})", "-", "-", "-", "-", "-"))
     widths = [max(len(COLUMNS[i]), *(len(r[i]) for r in rows)) if rows else len(COLUMNS[i])
               for i in range(len(COLUMNS))]
     line = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()  # noqa: E731
-    return [head, line(COLUMNS), *(line(r) for r in rows)]
+    out = [head, line(COLUMNS), *(line(r) for r in rows)]
+    legend = id_legend(agents)
+    return out + [legend] if legend else out
+
+
+def id_legend(agents: list[AgentView]) -> str:
+    """What the marks after an agent id mean, when any is shown ("" when none is)."""
+    marks = []
+    if any("*" in a.agent_id for a in agents):
+        marks.append("* posed by the virtual OptiTrack")
+    if any("^" in a.agent_id for a in agents):
+        marks.append("^ flies PX4 SITL")
+    return "  ".join(marks)
 
 
 def render_line(agents: list[AgentView], swarm: SwarmView) -> str:
-    """One log line for a non-TTY (journal, CI): swarm state then `id:phase/dist/nbrs`."""
+    """One log line for a non-TTY (journal, CI): swarm state then
+    `id:phase/d=dist/n=nbrs/rate[/modes=...]` per agent, `id:gone(how,last-phase)` once its
+    process has ended."""
     parts = [
         f"[swarm] {swarm.stage} t={_fmt(swarm.mission_s, '.1f')}s"
         f" err={_fmt(swarm.centroid_error_m, '.2f')}m"
         f" v={_fmt(swarm.centroid_speed_mps, '.2f')}m/s"
     ]
     for a in agents:
-        state = a.phase if a.alive else "gone"
+        if not a.alive:
+            gone = (a.gone or "exited").replace(" ", "-")
+            parts.append(f"{a.agent_id}:gone({gone},last-{a.phase})")
+            continue
+        modes = f"/modes={a.modes.replace(' ', ',')}" if a.modes else ""
         parts.append(
-            f"{a.agent_id}:{state}/d={_fmt(a.distance_m, '.2f')}"
-            f"/n={_fmt(a.neighbours, 'd')}/{_fmt(a.loop_hz, '.0f')}Hz"
+            f"{a.agent_id}:{a.phase}/d={_fmt(a.distance_m, '.2f')}"
+            f"/n={_fmt(a.neighbours, 'd')}/{_fmt(a.loop_hz, '.0f')}Hz{modes}"
         )
     return " ".join(parts)
 

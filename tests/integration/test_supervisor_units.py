@@ -261,6 +261,8 @@ def _views():
         AgentView("a0", phase="offboard", modes="o1:1", distance_m=1.234, neighbours=5,
                   loop_hz=20.0, age_s=0.05),
         AgentView("a1", phase="landed", distance_m=None, neighbours=None, alive=False),
+        AgentView("a2*", phase="offboard", modes="", distance_m=2.5, neighbours=4, loop_hz=25.0,
+                  age_s=0.02, alive=False, gone="killed by SIGKILL"),
     ]
     swarm = SwarmView("flying", 12.34, 0.456, 0.02, 0.3)
     return agents, swarm
@@ -271,20 +273,24 @@ def test_table_rendering_aligns_columns_and_marks_gone_agents():
     lines = render_table(agents, swarm)
     assert lines[0].startswith("flying") and "t=  12.3 s" in lines[0]
     assert "centroid error 0.46 m (tolerance 0.30)" in lines[0]
-    header, r0, r1 = lines[1], lines[2], lines[3]
+    header, r0, r1, r2 = lines[1:5]
     assert header.split()[:2] == ["agent", "phase"]
     assert r0.split() == ["a0", "offboard", "o1:1", "1.23", "5", "20.0", "0.1"]
-    assert r1.startswith("a1 (gone)") and r1.split()[2:] == ["landed", "-", "-", "-", "-", "-"]
+    # a dead agent's row says how it ended and its last phase, and no stale numbers
+    assert r1.startswith("a1 ") and "gone: exited (last landed)" in r1 and r1.split()[-5:] == ["-"] * 5
+    assert "gone: killed by SIGKILL (last offboard)" in r2 and "2.50" not in r2 and r2.split()[-5:] == ["-"] * 5
     # columns line up: 'phase' starts where each row's phase starts
     col = header.index("phase")
-    assert r0[col:].startswith("offboard") and r1[col:].startswith("landed")
+    assert r0[col:].startswith("offboard") and r1[col:].startswith("gone")
+    assert lines[5] == "* posed by the virtual OptiTrack"   # the mark after a2 is explained
 
 
 def test_plain_line_for_non_tty():
     agents, swarm = _views()
     line = render_line(agents, swarm)
     assert line.startswith("[swarm] flying t=12.3s err=0.46m")
-    assert "a0:offboard/d=1.23/n=5/20Hz" in line and "a1:gone/" in line
+    assert "a0:offboard/d=1.23/n=5/20Hz/modes=o1:1" in line
+    assert "a1:gone(exited,last-landed)" in line and "a2*:gone(killed-by-SIGKILL,last-offboard)" in line
 
 
 def test_live_display_redraws_in_place_on_tty_and_throttles_plain_lines():
@@ -294,7 +300,7 @@ def test_live_display_redraws_in_place_on_tty_and_throttles_plain_lines():
     d.update(0.0, agents, swarm)
     d.update(0.1, agents, swarm)
     out = tty.getvalue()
-    assert out.count("\x1b[4F") == 1  # second draw moves up over the 4 lines of the first
+    assert out.count("\x1b[6F") == 1  # second draw moves up over the 6 lines of the first
     plain = io.StringIO()
     d = LiveDisplay(plain, tty=False, line_period_s=2.0)
     for t in (0.0, 0.5, 1.9, 2.0, 3.0):

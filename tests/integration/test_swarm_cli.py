@@ -109,9 +109,9 @@ def test_a_killed_agent_is_landed_by_the_launcher_and_ctrl_c_lands_every_other(t
         assert len(ours) >= 4, ours  # the world and three agents are running
         [agent3] = [pid for pid, cmd in ours if "agent-3.yaml" in cmd]
         os.killpg(agent3, signal.SIGKILL)
-        read_until("agent 3's vehicle, landed by the launcher", 40)
-        landed_line = [x for x in seen.splitlines() if "agent 3's vehicle, landed by the launcher" in x][0]
-        assert "landed by the launcher: landed" in landed_line, landed_line
+        read_until("the launcher's landing of agent 3's vehicle", 40)
+        landed_line = [x for x in seen.splitlines() if "the launcher's landing of agent 3's vehicle" in x][0]
+        assert "vehicle: landed" in landed_line, landed_line
         truth = _stub_status(run_dir)["vehicles"][2]
         assert truth["on_ground"] or not truth["armed"], truth
         t_int = time.monotonic()
