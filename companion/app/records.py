@@ -9,6 +9,9 @@ with a JSON Schema, so Foxglove plots every field without a plug-in. Topics:
   count, the age of their data and those left out (by reason), the own pose's age and the
   pose -> setpoint time, plus the failsafe action and loop timing (what woke the tick).
 - ``/agent/event`` (schema ``companion.AgentEvent``): phase changes, failsafes, journal lines.
+- ``/agent/transform`` (Foxglove's ``foxglove.FrameTransform``): the agent's frame
+  ``agent<id>`` in the frame ``world`` at each tick, which Foxglove's 3D panel draws.
+- ``/agent/log`` (``foxglove.Log``): each event again, for Foxglove's Log panel.
 
 Writing happens on a writer thread fed by a bounded queue, so a slow SD card never delays the
 control loop: ``record()`` only enqueues (a full queue drops the tick and counts it). Chunks
@@ -84,6 +87,61 @@ EVENT_SCHEMA: dict[str, Any] = {
 }
 
 
+# Foxglove's well-known schemas (foxglove-sdk, schemas/jsonschema): a channel whose schema has
+# this name and the jsonschema encoding is drawn by Foxglove's own panels (3D, Log). Only the
+# fields we write are spelled out; the names and required fields are Foxglove's.
+_TIME = {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0},
+                                          "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+_XYZ = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}, "required": list("xyz")}
+_XYZW = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}, "required": list("xyzw")}
+FRAME_TRANSFORM_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.FrameTransform",
+    "description": "Where the agent is: its frame in the world frame (x, y horizontal, z up) [m]",
+    "type": "object",
+    "properties": {"timestamp": _TIME, "parent_frame_id": {"type": "string"},
+                   "child_frame_id": {"type": "string"},
+                   "translation": {**_XYZ, "title": "foxglove.Vector3"},
+                   "rotation": {**_XYZW, "title": "foxglove.Quaternion"}},
+    "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
+}
+LOG_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.Log",
+    "description": "A journal line of the agent",
+    "type": "object",
+    "properties": {"timestamp": _TIME,
+                   "level": {"type": "integer", "description": "1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
+                   "message": {"type": "string"}, "name": {"type": "string"},
+                   "file": {"type": "string"}, "line": {"type": "integer", "minimum": 0}},
+    "required": ["timestamp", "level", "message", "name", "file", "line"],
+}
+WORLD_FRAME = "world"
+# foxglove.LogLevel by the journal's level names
+_LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "critical": 5}
+
+
+def _foxglove_time(t_ns: int) -> dict[str, int]:
+    return {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
+
+
+def frame_transform(agent_id: int, position, t_ns: int) -> dict[str, Any] | None:
+    """The agent's frame in the world frame at ``t_ns`` (its pose for Foxglove's 3D panel), or
+    None without a finite position. The record has no attitude: the rotation is the identity."""
+    if position is None or len(position) < 3:
+        return None
+    x, y, z = (float(v) for v in position[:3])
+    if not all(math.isfinite(v) for v in (x, y, z)):
+        return None
+    return {"timestamp": _foxglove_time(t_ns), "parent_frame_id": WORLD_FRAME,
+            "child_frame_id": f"agent{agent_id}", "translation": {"x": x, "y": y, "z": z},
+            "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+
+
+def log_entry(agent_id: int, event: dict[str, Any], t_ns: int) -> dict[str, Any]:
+    """A journal event as a foxglove.Log (what Foxglove's Log panel lists)."""
+    return {"timestamp": _foxglove_time(t_ns), "level": _LOG_LEVELS.get(str(event.get("level")), 0),
+            "message": str(event.get("text", "")), "name": f"agent{agent_id}", "file": "", "line": 0}
+
+
 def _clean(value: Any) -> Any:
     """JSON has no NaN: non-finite numbers become null (a reader sees 'unknown', not a crash)."""
     if isinstance(value, float):
@@ -153,9 +211,14 @@ class FlightRecorder:
                 w.start(profile="", library="companion")
                 tick_schema = w.register_schema("companion.AgentTick", "jsonschema", json.dumps(TICK_SCHEMA).encode())
                 event_schema = w.register_schema("companion.AgentEvent", "jsonschema", json.dumps(EVENT_SCHEMA).encode())
+                transform_schema = w.register_schema("foxglove.FrameTransform", "jsonschema",
+                                                     json.dumps(FRAME_TRANSFORM_SCHEMA).encode())
+                log_schema = w.register_schema("foxglove.Log", "jsonschema", json.dumps(LOG_SCHEMA).encode())
                 channels = {
                     "tick": w.register_channel("/agent/tick", "json", tick_schema),
                     "event": w.register_channel("/agent/event", "json", event_schema),
+                    "transform": w.register_channel("/agent/transform", "json", transform_schema),
+                    "log": w.register_channel("/agent/log", "json", log_schema),
                 }
                 if self._metadata:
                     w.add_metadata("companion", self._metadata)
@@ -179,9 +242,15 @@ class FlightRecorder:
                     if item == ():
                         continue
                     kind, t_ns, payload = item
-                    seq += 1
-                    w.add_message(channels[kind], log_time=t_ns, publish_time=t_ns, sequence=seq,
-                                  data=json.dumps(_clean(payload), separators=(",", ":")).encode())
+                    # beside each row, what Foxglove's own panels draw: the pose, the journal line
+                    extra = (frame_transform(self.agent_id, payload.get("position"), t_ns) if kind == "tick"
+                             else log_entry(self.agent_id, payload, t_ns))
+                    for channel, data in ((kind, payload), ("transform" if kind == "tick" else "log", extra)):
+                        if data is None:
+                            continue
+                        seq += 1
+                        w.add_message(channels[channel], log_time=t_ns, publish_time=t_ns, sequence=seq,
+                                      data=json.dumps(_clean(data), separators=(",", ":")).encode())
                     self.written += 1
                 w.finish()
         except BaseException as e:  # reported by close(); the flight goes on without a record

@@ -42,7 +42,43 @@ def test_channels_carry_json_schemas(tmp_path):
     for key in ("position", "J", "J_q", "gradient", "gradient_valid", "obstacles", "terms",
                 "v_cmd", "v_meas", "neighbours", "neighbour_age_s"):
         assert key in tick_schema["properties"]
-    assert {c.topic: c.message_encoding for c in summary.channels.values()} == {"/agent/tick": "json", "/agent/event": "json"}
+    assert {c.topic: c.message_encoding for c in summary.channels.values()} == {
+        "/agent/tick": "json", "/agent/event": "json", "/agent/transform": "json", "/agent/log": "json"}
+
+
+def test_poses_and_journal_lines_use_foxglove_schemas_its_panels_draw(tmp_path):
+    """Foxglove's 3D and Log panels recognise a channel by its schema's name (jsonschema
+    encoding, JSON messages): foxglove.FrameTransform and foxglove.Log, each message carrying
+    every field those schemas require."""
+    from mcap.reader import make_reader
+
+    rec = FlightRecorder(tmp_path, "s", 3)
+    rec.record({"t": 0.0, "position": [1.5, -2.0, 1.2]})
+    rec.record({"t": 0.04, "position": None})                # no pose this tick: no transform
+    rec.record({"t": 0.08, "position": [1.6, -2.0, math.nan]})  # never a NaN pose
+    rec.event("failsafe: LAND (pose stale)", 0.1, "warning")
+    rec.close()
+    with open(rec.path, "rb") as f:
+        reader = make_reader(f)
+        by_topic: dict = {}
+        for schema, channel, message in reader.iter_messages():
+            by_topic.setdefault(channel.topic, []).append((schema, message))
+    [(schema, message)] = by_topic["/agent/transform"]
+    assert (schema.name, schema.encoding) == ("foxglove.FrameTransform", "jsonschema")
+    tf = json.loads(message.data)
+    required = json.loads(schema.data)["required"]
+    assert set(required) == {"timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"}
+    assert set(required) <= set(tf)
+    assert (tf["parent_frame_id"], tf["child_frame_id"]) == ("world", "agent3")
+    assert tf["translation"] == {"x": 1.5, "y": -2.0, "z": 1.2}
+    assert tf["rotation"] == {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    assert tf["timestamp"]["sec"] * 10**9 + tf["timestamp"]["nsec"] == message.log_time
+    [(schema, message)] = by_topic["/agent/log"]
+    assert (schema.name, schema.encoding) == ("foxglove.Log", "jsonschema")
+    log = json.loads(message.data)
+    assert set(json.loads(schema.data)["required"]) == {"timestamp", "level", "message", "name", "file", "line"}
+    assert log["level"] == 3 and log["message"] == "failsafe: LAND (pose stale)" and log["name"] == "agent3"
+    assert len(by_topic["/agent/tick"]) == 3 and len(by_topic["/agent/event"]) == 1
 
 
 def test_record_never_blocks_when_the_writer_falls_behind(tmp_path):
@@ -110,8 +146,9 @@ def test_repair_makes_a_killed_writers_record_readable_by_the_standard_reader(tm
     msgs = _standard_reader_messages(killed)
     ticks = [json.loads(m.data) for topic, _, m in msgs if topic == "/agent/tick"]
     assert [t["t"] for t in ticks] == [t["t"] for t in flushed]   # every complete tick, in order
-    assert {(topic, schema) for topic, schema, _ in msgs} <= {
-        ("/agent/tick", "companion.AgentTick"), ("/agent/event", "companion.AgentEvent")}
+    assert {(topic, schema) for topic, schema, _ in msgs} == {
+        ("/agent/tick", "companion.AgentTick"), ("/agent/event", "companion.AgentEvent"),
+        ("/agent/transform", "foxglove.FrameTransform"), ("/agent/log", "foxglove.Log")}
     with open(killed, "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta["companion"] == {"scenario": "lab-1"}
@@ -128,7 +165,7 @@ def test_repair_leaves_a_finished_record_untouched_and_names_an_unreadable_file(
     rec.close()
     before = rec.path.read_bytes()
     outcome = repair_record(rec.path)
-    assert (outcome.state, outcome.messages) == (COMPLETE, 2)
+    assert (outcome.state, outcome.messages) == (COMPLETE, 3)   # the tick, the event and its foxglove.Log
     assert rec.path.read_bytes() == before
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")
