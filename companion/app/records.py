@@ -29,6 +29,7 @@ import json
 import math
 import os
 import queue
+import re
 import threading
 import time
 from dataclasses import dataclass
@@ -329,28 +330,16 @@ def _summary_messages(path: Path) -> int | None:
     return int(summary.statistics.message_count)
 
 
-def repair_record(path: str | Path) -> RepairOutcome:
-    """Make a flight record readable by the standard MCAP reader (``mcap.reader.make_reader``).
-
-    A record whose agent was killed (SIGKILL, a crash, a power cut) ends in the middle of a
-    chunk, without the summary and footer the standard reader starts from. Its complete
-    records are read in order (header, schemas, channels, metadata, messages) up to the first
-    broken one, and the file is rewritten with them and a summary, through a temporary file
-    and an atomic rename: an interrupted repair leaves the original. What the torn chunk held
-    is lost either way: no reader can tell its messages from its noise. A finished record is
-    left untouched."""
+def _read_contents(path: Path):
+    """(header, schemas by id, channels by id, metadata and messages in file order, how it
+    ended) of a record, finished or not: every complete record up to the first broken one."""
     from mcap.records import Channel, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
-    from mcap.writer import Writer
 
-    path = Path(path)
-    count = _summary_messages(path)
-    if count is not None:
-        return RepairOutcome(path, COMPLETE, count)
     header = None
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    records: list = []          # metadata and messages, in file order
+    schemas: dict[int, Any] = {}
+    channels: dict[int, Any] = {}
+    records: list = []
     end = "the file ends"
     with open(path, "rb") as f:
         try:
@@ -365,6 +354,27 @@ def repair_record(path: str | Path) -> RepairOutcome:
                     records.append(record)
         except Exception as e:
             end = f"torn end: {type(e).__name__}"
+    return header, schemas, channels, records, end
+
+
+def repair_record(path: str | Path) -> RepairOutcome:
+    """Make a flight record readable by the standard MCAP reader (``mcap.reader.make_reader``).
+
+    A record whose agent was killed (SIGKILL, a crash, a power cut) ends in the middle of a
+    chunk, without the summary and footer the standard reader starts from. Its complete
+    records are read in order (header, schemas, channels, metadata, messages) up to the first
+    broken one, and the file is rewritten with them and a summary, through a temporary file
+    and an atomic rename: an interrupted repair leaves the original. What the torn chunk held
+    is lost either way: no reader can tell its messages from its noise. A finished record is
+    left untouched."""
+    from mcap.records import Metadata
+    from mcap.writer import Writer
+
+    path = Path(path)
+    count = _summary_messages(path)
+    if count is not None:
+        return RepairOutcome(path, COMPLETE, count)
+    header, schemas, channels, records, end = _read_contents(path)
     if header is None:
         return RepairOutcome(path, UNREADABLE, 0, "no MCAP header")
     tmp = path.with_name(path.name + ".repairing")
@@ -397,3 +407,105 @@ def records_in(paths: list[str | Path]) -> list[Path]:
     for p in map(Path, paths):
         out.extend(sorted(p.rglob("*.mcap")) if p.is_dir() else [p])
     return out
+
+
+# ---------------------------------------------------------------------------- one swarm
+
+SCENE_UPDATE_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.SceneUpdate",
+    "description": "The scenario's obstacles and target, in the world frame",
+    "type": "object",
+    "properties": {"deletions": {"type": "array"}, "entities": {"type": "array", "items": {
+        "title": "foxglove.SceneEntity", "type": "object",
+        "required": ["timestamp", "frame_id", "id", "lifetime", "frame_locked", "metadata", "arrows",
+                     "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"]}}},
+    "required": ["deletions", "entities"],
+}
+_AGENT_IN_NAME = re.compile(r"-agent(\d+)-")
+
+
+def _sphere(x: float, y: float, z: float, diameter: float, rgba: tuple[float, float, float, float]) -> dict:
+    return {"pose": {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+            "size": {"x": diameter, "y": diameter, "z": diameter},
+            "color": dict(zip("rgba", rgba))}
+
+
+def scene_update(scenario, t_ns: int, altitude_m: float = 1.0) -> dict[str, Any]:
+    """The scenario's obstacles (red, their collision radius) and target (green) as one
+    foxglove.SceneUpdate, drawn at ``altitude_m`` (obstacles are points in the plane)."""
+    def entity(eid: str, spheres: list[dict]) -> dict:
+        return {"timestamp": _foxglove_time(t_ns), "frame_id": WORLD_FRAME, "id": eid,
+                "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
+                "arrows": [], "cubes": [], "spheres": spheres, "cylinders": [], "lines": [],
+                "triangles": [], "texts": [], "models": []}
+
+    obstacles = [_sphere(float(o.at[0]), float(o.at[1]), altitude_m, 2.0 * float(o.radius), (0.9, 0.2, 0.2, 0.8))
+                 for o in scenario.obstacles]
+    tx, ty = (float(v) for v in scenario.target[:2])
+    return {"deletions": [], "entities": [entity("obstacles", obstacles),
+                                          entity("target", [_sphere(tx, ty, altitude_m, 0.3, (0.2, 0.8, 0.2, 0.9))])]}
+
+
+def merge_records(paths: list[str | Path], out: str | Path, scenario=None) -> int:
+    """One record of the whole swarm, on one time axis (the agents' log times: one machine's
+    clock, or clocks kept together by NTP): each agent's rows and events under
+    ``/agent<id>/...``, every agent's pose on ``/swarm/transform`` (frames ``agent<id>``) and
+    journal on ``/swarm/log``, and with ``scenario`` its obstacles and target on
+    ``/swarm/scene``. Unfinished inputs are read up to their last complete chunk and left as
+    they are. Returns the number of messages written."""
+    from mcap.records import Message
+    from mcap.writer import Writer
+
+    out = Path(out)
+    shared = {"foxglove.FrameTransform": "/swarm/transform", "foxglove.Log": "/swarm/log"}
+    messages: list[tuple[int, str, Any]] = []       # (log time, topic, message)
+    topic_schema: dict[str, Any] = {}
+    for n, path in enumerate(map(Path, paths), start=1):
+        _header, schemas, channels, records, _end = _read_contents(path)
+        m = _AGENT_IN_NAME.search(path.name)
+        agent = int(m.group(1)) if m else n
+        for r in records:
+            if not isinstance(r, Message) or r.channel_id not in channels:
+                continue
+            channel = channels[r.channel_id]
+            schema = schemas.get(channel.schema_id)
+            name = schema.name if schema is not None else ""
+            topic = shared.get(name) or "/agent%d/%s" % (agent, channel.topic.rsplit("/", 1)[-1])
+            topic_schema.setdefault(topic, schema)
+            messages.append((r.log_time, topic, r))
+    messages.sort(key=lambda m: m[0])
+    tmp = out.with_name(out.name + ".writing")
+    with open(tmp, "wb") as f:
+        w = Writer(f, chunk_size=256 * 1024)
+        w.start(profile="", library="companion")
+        schema_ids: dict[str, int] = {}
+        channel_ids: dict[str, int] = {}
+        for topic, schema in sorted(topic_schema.items()):
+            sid = 0
+            if schema is not None:
+                if schema.name not in schema_ids:
+                    schema_ids[schema.name] = w.register_schema(schema.name, schema.encoding, schema.data)
+                sid = schema_ids[schema.name]
+            channel_ids[topic] = w.register_channel(topic, "json", sid)
+        written = 0
+        if scenario is not None and messages:
+            sid = w.register_schema("foxglove.SceneUpdate", "jsonschema", json.dumps(SCENE_UPDATE_SCHEMA).encode())
+            cid = w.register_channel("/swarm/scene", "json", sid)
+            t0 = messages[0][0]
+            w.add_message(cid, log_time=t0, publish_time=t0, sequence=0,
+                          data=json.dumps(scene_update(scenario, t0)).encode())
+            written += 1
+        for seq, (t_ns, topic, r) in enumerate(messages, start=1):
+            w.add_message(channel_ids[topic], log_time=t_ns, publish_time=r.publish_time, sequence=seq, data=r.data)
+            written += 1
+        w.add_metadata("companion.merged", {"records": json.dumps([str(p) for p in paths])})
+        w.finish()
+    os.replace(tmp, out)
+    return written
+
+
+def record_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """The metadata records of a record (finished or not), by name."""
+    from mcap.records import Metadata
+
+    return {r.name: dict(r.metadata) for r in _read_contents(Path(path))[3] if isinstance(r, Metadata)}

@@ -386,6 +386,7 @@ class Launcher:
             res.records = sorted(q for p in plans if p.records_dir.is_dir()
                                  for q in p.records_dir.rglob("*") if q.is_file())
             self._repair_records(res.records)
+            self._merge_records(res.records, run_dir, scenario)
             res.notes["launcher_landings"] = {
                 plans[i].agent_id: {"outcome": o.outcome, "detail": o.detail, "seconds": round(o.seconds, 2)}
                 for i, o in sorted(self.landings.items())}
@@ -753,6 +754,22 @@ class Launcher:
                 self.say(f"[swarm] flight record {path.name} was not finished by its agent: "
                          f"{outcome.state}, {outcome.messages} messages ({outcome.detail})")
         self.result.notes["records_repaired"] = repaired
+
+    def _merge_records(self, records: list[Path], run_dir: Path, scenario: Scenario) -> None:
+        """The one-swarm record, RUN_DIR/swarm.mcap (companion.app.records.merge_records)."""
+        from companion.app.records import merge_records
+
+        mcaps = [p for p in records if p.suffix == ".mcap"]
+        if not mcaps:
+            return
+        out = run_dir / "swarm.mcap"
+        try:
+            n = merge_records(mcaps, out, scenario)
+        except Exception as e:   # the flight's outcome stands without it; say why it is missing
+            self.say(f"[swarm] no swarm record: {e!r}")
+            return
+        self.result.notes["swarm_record"] = str(out)
+        self.say(f"[swarm] swarm record (every agent, one time axis; Foxglove): {out} ({n} messages)")
 
     # ------------------------------------------------------------------------- evaluation
     def _evaluate(self, scenario: Scenario, track: TrackRecorder) -> None:

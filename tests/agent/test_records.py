@@ -183,3 +183,48 @@ def test_records_repair_command_reports_each_file_and_exits_by_the_worst(tmp_pat
     (tmp_path / "run" / "junk.mcap").write_bytes(b"junk")
     assert main(["records", "repair", str(tmp_path / "run")]) == 1
     assert main(["records", "repair", str(tmp_path / "nowhere")]) == 2
+    (tmp_path / "run" / "junk.mcap").unlink()
+    capsys.readouterr()
+    assert main(["records", "merge", str(tmp_path / "run"), "-o", str(tmp_path / "swarm.mcap")]) == 0
+    assert "1 messages from 1 records, no scene" in capsys.readouterr().out
+
+
+def test_merge_puts_the_swarm_on_one_time_axis_with_its_scene(tmp_path):
+    import time
+
+    from mcap.reader import make_reader
+
+    from companion.app.records import merge_records
+    from pathlib import Path
+
+    from companion.scenario import load_scenario
+
+    scenario = load_scenario(Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "paper-test1.yaml")
+    recs = [FlightRecorder(tmp_path / f"agent-{a}", "sw", a) for a in (1, 2)]
+    for k in range(20):                       # interleaved in time
+        for a, rec in zip((1, 2), recs):
+            rec.record({"t": k * 0.05, "agent": a, "position": [float(k), float(a), 1.0]})
+        time.sleep(0.001)
+    recs[1].event("failsafe: LAND", 1.0, "warning")
+    for rec in recs:
+        rec.close()
+    out = tmp_path / "swarm.mcap"
+    n = merge_records([r.path for r in recs], out, scenario)
+    with open(out, "rb") as f:
+        msgs = [(s.name, c.topic, m) for s, c, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert n == len(msgs) == 2 * 20 * 2 + 2 + 1      # ticks and poses, event and log, the scene
+    times = [m.log_time for _, _, m in msgs]
+    assert times == sorted(times)                    # one time axis, in file order
+    topics = {t for _, t, _ in msgs}
+    assert topics == {"/agent1/tick", "/agent2/tick", "/agent2/event", "/swarm/transform",
+                      "/swarm/log", "/swarm/scene"}
+    frames = {json.loads(m.data)["child_frame_id"] for _, t, m in msgs if t == "/swarm/transform"}
+    assert frames == {"agent1", "agent2"}
+    [(schema, _, scene)] = [x for x in msgs if x[1] == "/swarm/scene"]
+    assert schema == "foxglove.SceneUpdate"
+    entities = {e["id"]: e for e in json.loads(scene.data)["entities"]}
+    [obstacle] = entities["obstacles"]["spheres"]      # paper-test1: one obstacle at (3, 0)
+    assert (obstacle["pose"]["position"]["x"], obstacle["pose"]["position"]["y"]) == (3.0, 0.0)
+    assert obstacle["size"]["x"] == 2 * scenario.obstacles[0].radius
+    [target] = entities["target"]["spheres"]
+    assert (target["pose"]["position"]["x"], target["pose"]["position"]["y"]) == (6.0, 0.0)

@@ -66,7 +66,7 @@ def _far_target(tmp_path):
     path = thesis_test1(tmp_path)
     text = path.read_text(encoding="utf-8")
     assert "target: [6.0, 0.0]" in text
-    path.write_text(text.replace("target: [6.0, 0.0]", "target: [30.0, 0.0]"), encoding="utf-8")
+    path.write_text(text.replace("target: [6.0, 0.0]", "target: [100.0, 0.0]"), encoding="utf-8")
     return path
 
 
