@@ -32,6 +32,8 @@ from .world import NatNetOptions, World, WorldOptions
 
 __all__ = ["main", "build_parser"]
 
+GCS_PORT = 14550   # PX4 SITL's GCS link sends every vehicle here (etc/init.d-posix/px4-rc.mavlink)
+
 
 def _param(text: str) -> tuple[str, float]:
     name, sep, value = text.partition("=")
@@ -70,9 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vehicle i sends MAVLink to 127.0.0.1:BASE+i (default 14540, as PX4 SITL)")
     p.add_argument("--bind-port-base", type=int, default=0,
                    help="vehicle i's own socket binds BASE+i (default: any free port; PX4 uses 14580+i)")
-    p.add_argument("--gcs-port", type=int, default=None,
-                   help="also send every vehicle's MAVLink to 127.0.0.1:PORT (PX4 SITL's GCS link: 14550, "
-                        "where QGroundControl listens; it tells vehicles apart by system id)")
+    p.add_argument("--gcs-port", type=int, default=GCS_PORT,
+                   help=f"also send every vehicle's MAVLink to 127.0.0.1:PORT, PX4 SITL's GCS link (default "
+                        f"{GCS_PORT}, as PX4: QGroundControl and MAVProxy listen there and tell vehicles "
+                        "apart by system id; 0: no GCS link)")
     p.add_argument("--control-port", type=int, default=0, help="fault-injection UDP port (default: any free)")
     p.add_argument("--physics-hz", type=float, default=100.0, help="fixed physics rate [Hz] (default 100)")
     g = p.add_argument_group("dynamics (for every vehicle; given here they override a scenario's dynamics; "
