@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from .conftest import REPO, processes_mentioning as _processes_mentioning, require_stack, thesis_test1
+from .conftest import REPO, processes_mentioning as _processes_mentioning, report, require_stack, thesis_test1
 
 PY = sys.executable
 SIM_KEYS = ("scenario", "algorithm", "trials", "located", "collisions", "keepout_entries",
@@ -109,7 +109,9 @@ def test_a_killed_agent_is_landed_by_the_launcher_and_ctrl_c_lands_every_other(t
         assert len(ours) >= 4, ours  # the world and three agents are running
         [agent3] = [pid for pid, cmd in ours if "agent-3.yaml" in cmd]
         os.killpg(agent3, signal.SIGKILL)
+        t_kill = time.monotonic()
         read_until("the launcher's landing of agent 3's vehicle", 40)
+        kill_to_landed_s = time.monotonic() - t_kill
         landed_line = [x for x in seen.splitlines() if "the launcher's landing of agent 3's vehicle" in x][0]
         assert "vehicle: landed" in landed_line, landed_line
         truth = _stub_status(run_dir)["vehicles"][2]
@@ -118,13 +120,15 @@ def test_a_killed_agent_is_landed_by_the_launcher_and_ctrl_c_lands_every_other(t
         os.kill(proc.pid, signal.SIGINT)
         out, err = proc.communicate(timeout=60)
         ended_s = time.monotonic() - t_int
-        assert proc.returncode == 130, (out, err[-2000:])
+        said = [x for x in seen.splitlines() if x.startswith("[swarm]") and " t=" not in x[:20]]
+        assert proc.returncode == 130, (kill_to_landed_s, said, out, err[-2000:])
         assert "interrupted" in err
         assert not _processes_mentioning(str(run_dir))
     finally:
         _kill(proc)
     from companion.swarm.cli import AGENT_LAND_GRACE_S
 
+    report("launcher-lands-a-killed-agent", kill_to_landed_line_s=kill_to_landed_s, ctrl_c_to_exit_s=ended_s)
     assert ended_s < AGENT_LAND_GRACE_S, ended_s  # nobody waited for the SIGKILL
     for aid in (1, 2):  # SIGTERM from the launcher: each agent landed before exiting
         log = (run_dir / "logs" / f"agent-{aid}.log").read_text()
