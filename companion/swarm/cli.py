@@ -190,18 +190,36 @@ def run_swarm(opts: SwarmOptions, sup: ProcessSupervisor | None = None,
         loop = asyncio.get_running_loop()
         task = asyncio.current_task()
         assert task is not None
+        interrupts = 0
+
+        def on_interrupt() -> None:
+            # The first Ctrl-C ends the flight: every agent lands, then everything stops. The
+            # second ends every process at once. Installed here, not left to the disposition
+            # this process inherited: a parent that ignores SIGINT (a shell's background job)
+            # must not make Ctrl-C, or `kill -INT`, do nothing.
+            nonlocal interrupts
+            interrupts += 1
+            if interrupts == 1:
+                task.cancel()
+            else:
+                sup.kill_all_now()
+
         # SIGTERM to the launcher: land and clean up like Ctrl-C does.
-        try:
-            loop.add_signal_handler(signal.SIGTERM, task.cancel)
-        except (NotImplementedError, RuntimeError):  # not the main thread
-            pass
+        handled = []
+        for sig, handler in ((signal.SIGTERM, task.cancel), (signal.SIGINT, on_interrupt)):
+            try:
+                loop.add_signal_handler(sig, handler)
+                handled.append(sig)
+            except (NotImplementedError, RuntimeError):  # not the main thread
+                pass
         try:
             return await launcher.run()
         finally:
-            try:
-                loop.remove_signal_handler(signal.SIGTERM)
-            except (NotImplementedError, RuntimeError):
-                pass
+            for sig in handled:
+                try:
+                    loop.remove_signal_handler(sig)
+                except (NotImplementedError, RuntimeError):
+                    pass
 
     try:
         return asyncio.run(main())

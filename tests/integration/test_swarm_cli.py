@@ -116,12 +116,17 @@ def test_a_killed_agent_is_landed_by_the_launcher_and_ctrl_c_lands_every_other(t
         assert "vehicle: landed" in landed_line, landed_line
         truth = _stub_status(run_dir)["vehicles"][2]
         assert truth["on_ground"] or not truth["armed"], truth
+        with open(f"/proc/{proc.pid}/status") as f:
+            sig_masks = [x.strip() for x in f if x.startswith(("SigIgn", "SigCgt", "SigBlk"))]
         t_int = time.monotonic()
         os.kill(proc.pid, signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
+        try:
+            out, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(("no exit within 60 s of Ctrl-C", sig_masks)) from None
         ended_s = time.monotonic() - t_int
         said = [x for x in seen.splitlines() if x.startswith("[swarm]") and " t=" not in x[:20]]
-        assert proc.returncode == 130, (kill_to_landed_s, said, out, err[-2000:])
+        assert proc.returncode == 130, (kill_to_landed_s, sig_masks, said, out, err[-2000:])
         assert "interrupted" in err
         assert not _processes_mentioning(str(run_dir))
     finally:
