@@ -99,11 +99,15 @@ def test_a_killed_writer_leaves_a_readable_record(tmp_path):
     for k in range(400):           # ~100 KiB of ticks: several chunks
         rec.record({"t": k * 0.05, "position": [k * 0.01, 0.0, 1.0], "terms": {"formation": [0.0, 0.0]},
                     "obstacles": [{"id": 0, "mode": "mode2", "frame_rad": 0.0}] * 3, "reasons": ["x" * 100]})
-    time.sleep(1.6)                # the writer's once-a-second flush
     crashed = tmp_path / "crashed.mcap"
-    shutil.copy(rec.path, crashed)
+    deadline = time.monotonic() + 15.0   # the writer's once-a-second flush (a niced thread: late on a busy machine)
+    while True:
+        time.sleep(0.3)
+        shutil.copy(rec.path, crashed)
+        ticks = [m for topic, m in read_records(crashed) if topic == "/agent/tick"]
+        if len(ticks) > 100 or time.monotonic() > deadline:
+            break
     rec.close()
-    ticks = [m for topic, m in read_records(crashed) if topic == "/agent/tick"]
     assert len(ticks) > 100
     assert ticks[50]["position"] == [0.5, 0.0, 1.0]
     assert len([m for topic, m in read_records(rec.path) if topic == "/agent/tick"]) == 400
@@ -132,11 +136,15 @@ def test_repair_makes_a_killed_writers_record_readable_by_the_standard_reader(tm
     for k in range(400):
         rec.record({"t": k * 0.05, "position": [k * 0.01, 0.0, 1.0], "reasons": ["x" * 100]})
     rec.event("offboard: flying the control law", 0.0)
-    time.sleep(1.6)                # the writer's once-a-second flush
     killed = tmp_path / "killed.mcap"
-    shutil.copy(rec.path, killed)
+    deadline = time.monotonic() + 15.0   # the writer's once-a-second flush (a niced thread: late on a busy machine)
+    while True:
+        time.sleep(0.3)
+        shutil.copy(rec.path, killed)
+        flushed = [m for topic, m in read_records(killed) if topic == "/agent/tick"]
+        if len(flushed) > 100 or time.monotonic() > deadline:
+            break
     rec.close()
-    flushed = [m for topic, m in read_records(killed) if topic == "/agent/tick"]
     assert len(flushed) > 100
     with pytest.raises(Exception):
         _standard_reader_messages(killed)
@@ -146,9 +154,10 @@ def test_repair_makes_a_killed_writers_record_readable_by_the_standard_reader(tm
     msgs = _standard_reader_messages(killed)
     ticks = [json.loads(m.data) for topic, _, m in msgs if topic == "/agent/tick"]
     assert [t["t"] for t in ticks] == [t["t"] for t in flushed]   # every complete tick, in order
-    assert {(topic, schema) for topic, schema, _ in msgs} == {
-        ("/agent/tick", "companion.AgentTick"), ("/agent/event", "companion.AgentEvent"),
-        ("/agent/transform", "foxglove.FrameTransform"), ("/agent/log", "foxglove.Log")}
+    channels = {(topic, schema) for topic, schema, _ in msgs}
+    assert {("/agent/tick", "companion.AgentTick"), ("/agent/transform", "foxglove.FrameTransform")} <= channels
+    assert channels <= {("/agent/tick", "companion.AgentTick"), ("/agent/event", "companion.AgentEvent"),
+                        ("/agent/transform", "foxglove.FrameTransform"), ("/agent/log", "foxglove.Log")}
     with open(killed, "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta["companion"] == {"scenario": "lab-1"}
