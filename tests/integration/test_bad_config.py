@@ -44,7 +44,7 @@ def test_swarm_with_a_bad_scenario_exits_2_and_starts_nothing(tmp_path):
     assert time.monotonic() - t0 < 20
 
 
-@pytest.mark.slow  # starts a swarm: the stub world and six agent processes
+@pytest.mark.slow  # starts a swarm: the stub world and three agent processes
 def test_swarm_stops_when_an_agent_refuses_its_config_and_nothing_is_armed(tmp_path):
     """The launcher's own validation is switched off so that the agent itself must refuse
     the config; the other agents wait at their start barrier, unarmed, and are stopped."""
