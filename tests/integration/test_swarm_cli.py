@@ -44,7 +44,7 @@ def test_swarm_command_prints_the_simulator_summary_and_writes_its_plots(tmp_pat
         out, err = proc.communicate(timeout=180)
     finally:
         _kill(proc)
-    assert proc.returncode == 0, err[-3000:]
+    assert proc.returncode == 0, (out[-3000:], err[-3000:])
     lines = [line for line in out.splitlines() if line.strip()]
     assert len(lines) == 1, out  # exactly one JSON object on stdout; the table went to stderr
     summary = json.loads(lines[0])

@@ -59,7 +59,7 @@ def test_the_human_summary_says_whom_the_verdict_counted(capsys):
                               min_obstacle_distance_m=0.4, min_agent_separation_m=0.3)
     result = SimpleNamespace(
         scenario=SimpleNamespace(name="paper-test1", agents=SimpleNamespace(count=4), algorithm=2),
-        metrics=metrics, located=True, collision=False, px4=[], wall_start_to_located_s=None,
+        metrics=metrics, located=True, collision=False, agent_collision=False, px4=[], wall_start_to_located_s=None,
         run_dir="/tmp/run", notes={})
     summary = {"eps_m": 0.29, "swarm": {"counted": [1, 3], "dropped_out": dropouts(_result())}}
     print_human(result, summary)
