@@ -85,7 +85,14 @@ def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
     if result.agent_collision:
         verdict += ", AGENT COLLISION"
     on_px4 = f" ({len(result.px4)} on PX4 SITL)" if result.px4 else ""
-    print(f"{sc.name}: {sc.agents.count} SITL agents{on_px4}, algorithm {sc.algorithm}: {verdict}")
+    dropped = summary["swarm"].get("dropped_out") or []
+    counted = ""
+    if dropped:  # the verdict is the others': say who they are and who is not in it
+        k = sc.agents.count - len(dropped)
+        counted = f", judged on the {k} that flew to the end ({', '.join(map(str, summary['swarm']['counted']))})"
+    print(f"{sc.name}: {sc.agents.count} SITL agents{on_px4}, algorithm {sc.algorithm}: {verdict}{counted}")
+    for d in dropped:
+        print(f"  dropped out: agent {d['agent']}: {d['why']}")
     if result.wall_start_to_located_s is not None:
         print(f"  time to locate: {result.wall_start_to_located_s:.1f} s after start "
               f"({result.wall_launch_to_located_s:.1f} s after launch)")
@@ -201,18 +208,36 @@ def run_swarm(opts: SwarmOptions, sup: ProcessSupervisor | None = None,
         loop = asyncio.get_running_loop()
         task = asyncio.current_task()
         assert task is not None
+        interrupts = 0
+
+        def on_interrupt() -> None:
+            # The first Ctrl-C ends the flight: every agent lands, then everything stops. The
+            # second ends every process at once. Installed here, not left to the disposition
+            # this process inherited: a parent that ignores SIGINT (a shell's background job)
+            # must not make Ctrl-C, or `kill -INT`, do nothing.
+            nonlocal interrupts
+            interrupts += 1
+            if interrupts == 1:
+                task.cancel()
+            else:
+                sup.kill_all_now()
+
         # SIGTERM to the launcher: land and clean up like Ctrl-C does.
-        try:
-            loop.add_signal_handler(signal.SIGTERM, task.cancel)
-        except (NotImplementedError, RuntimeError):  # not the main thread
-            pass
+        handled = []
+        for sig, handler in ((signal.SIGTERM, task.cancel), (signal.SIGINT, on_interrupt)):
+            try:
+                loop.add_signal_handler(sig, handler)
+                handled.append(sig)
+            except (NotImplementedError, RuntimeError):  # not the main thread
+                pass
         try:
             return await launcher.run()
         finally:
-            try:
-                loop.remove_signal_handler(signal.SIGTERM)
-            except (NotImplementedError, RuntimeError):
-                pass
+            for sig in handled:
+                try:
+                    loop.remove_signal_handler(sig)
+                except (NotImplementedError, RuntimeError):
+                    pass
 
     try:
         return asyncio.run(main())

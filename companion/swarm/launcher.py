@@ -54,8 +54,9 @@ from companion.swarm.configs import (
     AgentPlan, AutopilotLink, resize_scenario, validate_drone_config, write_drone_configs,
 )
 from companion.swarm.observer import ObservedState, SwarmObserver
+from companion.swarm.orphan import LandingOutcome, land_vehicle
 from companion.swarm.ports import SwarmPorts, allocate_swarm_ports
-from companion.swarm.procs import Child, ChildExited, ProcessSupervisor, parse_ready_line
+from companion.swarm.procs import Child, ChildExited, ProcessSupervisor, describe_exit, parse_ready_line
 from companion.swarm.px4 import (
     DEFAULT_INSTANCES, Px4Build, Px4StartError, Px4Vehicle, allocate_instances, find_px4_build,
     bound_udp_ports, fresh_dir, link_px4_commands, plan_vehicles, px4_argv, px4_env, ready_line,
@@ -194,6 +195,7 @@ class SwarmResult:
     members: np.ndarray | None = None   # (N,) bool: agents counted for "located"
     wall_launch_to_start_s: float | None = None
     t_all_offboard_s: float | None = None  # mission time when every agent was flying offboard
+    t_flight_end_s: float | None = None    # mission time when the flight ended (located, timeout, ...)
     wall_start_to_located_s: float | None = None
     wall_launch_to_located_s: float | None = None
     phases: dict[int, list[tuple[float | None, str]]] = field(default_factory=dict)
@@ -274,6 +276,9 @@ class Launcher:
         self.observer_factory = observer_factory
         self.result = SwarmResult(exit_code=1, scenario=None, run_dir=None)
         self._px4_launch: tuple[Px4Build, Path] | None = None  # build folder, binary to start
+        self._landing_tasks: dict[int, asyncio.Future[LandingOutcome]] = {}  # by agent index
+        self.landings: dict[int, LandingOutcome] = {}  # the launcher's landings, by agent index
+        self._exits_said: set[int] = set()  # agent indices whose exit the launcher announced
 
     def say(self, text: str) -> None:
         if self.display is not None:
@@ -307,6 +312,7 @@ class Launcher:
         sitl: Child | None = None
         agents: dict[int, Child] = {}
         px4: dict[int, Px4Vehicle] = {}
+        plans: list[AgentPlan] = []
         truth: Px4Truth | None = None
         try:
             if with_stub:
@@ -374,7 +380,14 @@ class Launcher:
                 await self._land(ctx)
                 res.notes.update(ctx.notes)
             finally:
-                await asyncio.shield(self.sup.stop_all())  # agents land, then the autopilots stop
+                task = asyncio.current_task()
+                if task is not None and task.cancelling():
+                    self.say(f"[swarm] interrupted: every agent lands (SIGTERM; SIGKILL after "
+                             f"{self.sup.grace_s:.0f} s), then the autopilots stop; "
+                             "Ctrl-C again ends everything at once")
+                # agents land, the launcher lands what a dead agent left in the air, then the
+                # autopilots stop
+                await asyncio.shield(self._end_agents(plans, agents))
                 stats = getattr(observer, "stats", None)
                 if stats is not None:
                     res.notes["observer_mesh_stats"] = stats
@@ -386,10 +399,16 @@ class Launcher:
             res.px4 = [v.summary() for _, v in sorted(px4.items())]
             if truth is not None:
                 truth.close()
+            # also after Ctrl-C: every record is readable when the launcher returns
+            res.records = sorted(q for p in plans if p.records_dir.is_dir()
+                                 for q in p.records_dir.rglob("*") if q.is_file())
+            self._repair_records(res.records)
+            self._merge_records(res.records, run_dir, scenario)
+            res.notes["launcher_landings"] = {
+                plans[i].agent_id: {"outcome": o.outcome, "detail": o.detail, "seconds": round(o.seconds, 2)}
+                for i, o in sorted(self.landings.items())}
         res.sitl_exit_code = None if sitl is None else sitl.returncode
-        res.agent_exit_codes = {p.agent_id: agents[p.index].returncode for p in plans}
-        res.records = sorted(q for p in plans if p.records_dir.is_dir()
-                             for q in p.records_dir.rglob("*") if q.is_file())
+        res.agent_exit_codes = {p.agent_id: agents[p.index].returncode for p in plans if p.index in agents}
         self._evaluate(scenario, track)
         if truth is not None and ctx.t_start is not None:
             self._judge_truth(scenario, track, truth, {i: px4[i].agent_id for i in sorted(px4)},
@@ -614,6 +633,8 @@ class Launcher:
                         lost.add(v.name)
                         self.say(f"[swarm] t={t:.1f} s: PX4 instance {v.instance} (agent "
                                  f"{v.agent_id}) exited with code {v.child.returncode}")
+                for p in ctx.plans:
+                    self._land_if_orphaned(p, ctx.agents.get(p.index), f"t={t:.1f} s")
                 if not any(c.alive for c in ctx.agents.values()):
                     self.say("[swarm] every agent process has exited")
                     break
@@ -629,6 +650,7 @@ class Launcher:
                             outcome, asyncio.CancelledError):
                         raise outcome
         self.result.members = self._members(ctx, ctx.observer.latest(), time.monotonic())
+        self.result.t_flight_end_s = round(ctx.mission_time(), 2)
         return track
 
     def _members(self, ctx: SwarmContext, states: dict[int, ObservedState], now: float) -> np.ndarray:
@@ -666,6 +688,7 @@ class Launcher:
                 loop_hz=st.loop_hz if st else None,
                 age_s=now - st.received_at if st else None,
                 alive=ctx.agents[p.index].alive,
+                gone=describe_exit(ctx.agents[p.index].returncode),
             ))
         err = speed = None
         if track is not None and len(track) and members is not None and members.any():
@@ -696,6 +719,77 @@ class Launcher:
             self.say(f"[swarm] {len(still)} agent(s) still running after the land command: "
                      f"SIGTERM ({', '.join(c.name for c in still)})")
             await self.sup.stop(still, grace_s=20.0)
+
+    # ------------------------------------------------------------------- dead agents' vehicles
+    def _land_if_orphaned(self, plan: AgentPlan, child: Child | None, when: str,
+                          announce_clean: bool = True) -> None:
+        """An agent that ended other than cleanly may have left its vehicle in the air (killed,
+        crashed, or let go of it): land it through the agent's own autopilot link, once.
+        A clean exit (0) is an agent that landed its vehicle, or never took it."""
+        if child is None or child.alive or plan.index in self._landing_tasks:
+            return
+        if child.returncode == 0:
+            if announce_clean and plan.index not in self._exits_said:
+                self._exits_said.add(plan.index)
+                self.say(f"[swarm] {when}: agent {plan.agent_id} {describe_exit(0)}")
+            return
+        self._exits_said.add(plan.index)
+        self.say(f"[swarm] {when}: agent {plan.agent_id} {describe_exit(child.returncode)}: the "
+                 f"launcher lands its vehicle ({plan.autopilot_url}, system {plan.system_id})")
+        task = asyncio.ensure_future(asyncio.to_thread(land_vehicle, plan.autopilot_url, plan.system_id))
+
+        def report(t: asyncio.Future[LandingOutcome]) -> None:
+            if t.cancelled():
+                return
+            outcome = t.result()
+            self.landings[plan.index] = outcome
+            self.say(f"[swarm] the launcher's landing of agent {plan.agent_id}'s vehicle: {outcome.describe()}")
+
+        task.add_done_callback(report)
+        self._landing_tasks[plan.index] = task
+
+    async def _end_agents(self, plans: list[AgentPlan], agents: dict[int, Child]) -> None:
+        """Stop every agent (each lands on SIGTERM; SIGKILL after the grace period), land what
+        the dead ones left in the air, then stop everything else (the autopilots)."""
+        await self.sup.stop(list(agents.values()))
+        for p in plans:
+            self._land_if_orphaned(p, agents.get(p.index), "at the end", announce_clean=False)
+        if self._landing_tasks:
+            await asyncio.gather(*self._landing_tasks.values(), return_exceptions=True)
+        await self.sup.stop_all()
+
+    def _repair_records(self, records: list[Path]) -> None:
+        """Every flight record readable by the standard MCAP reader: a killed agent's (no
+        footer) is rewritten with what it holds (companion.app.records.repair_record)."""
+        from companion.app.records import COMPLETE, repair_record
+
+        repaired = []
+        for path in records:
+            if path.suffix != ".mcap":
+                continue
+            outcome = repair_record(path)
+            if outcome.state != COMPLETE:
+                repaired.append({"record": str(path), "state": outcome.state,
+                                 "messages": outcome.messages, "detail": outcome.detail})
+                self.say(f"[swarm] flight record {path.name} was not finished by its agent: "
+                         f"{outcome.state}, {outcome.messages} messages ({outcome.detail})")
+        self.result.notes["records_repaired"] = repaired
+
+    def _merge_records(self, records: list[Path], run_dir: Path, scenario: Scenario) -> None:
+        """The one-swarm record, RUN_DIR/swarm.mcap (companion.app.records.merge_records)."""
+        from companion.app.records import merge_records
+
+        mcaps = [p for p in records if p.suffix == ".mcap"]
+        if not mcaps:
+            return
+        out = run_dir / "swarm.mcap"
+        try:
+            n = merge_records(mcaps, out, scenario)
+        except Exception as e:   # the flight's outcome stands without it; say why it is missing
+            self.say(f"[swarm] no swarm record: {e!r}")
+            return
+        self.result.notes["swarm_record"] = str(out)
+        self.say(f"[swarm] swarm record (every agent, one time axis; Foxglove): {out} ({n} messages)")
 
     # ------------------------------------------------------------------------- evaluation
     def _judge_truth(self, scenario: Scenario, track: TrackRecorder, truth: Px4Truth,
