@@ -12,7 +12,8 @@ import time
 
 import pytest
 
-from .conftest import REPO, processes_mentioning as _processes_mentioning, report, require_stack, thesis_test1
+from .conftest import (REPO, SCENARIOS, processes_mentioning as _processes_mentioning, report,
+                       require_stack, thesis_test1)
 
 PY = sys.executable
 SIM_KEYS = ("scenario", "algorithm", "trials", "located", "collisions", "keepout_entries",
@@ -38,7 +39,9 @@ def test_swarm_command_prints_the_simulator_summary_and_writes_its_plots(tmp_pat
     require_stack()
     run_dir = tmp_path / "run"
     plot = tmp_path / "swarm.png"
-    proc = _start([str(thesis_test1(tmp_path)), "--agents", "3", "--timeout", "60",
+    # the flown default (with the safety suite): chapter 2's law alone lets agents merge, which
+    # is an agent collision and exit 1
+    proc = _start([str(SCENARIOS / "paper-test1-flight.yaml"), "--agents", "3", "--timeout", "60",
                    "--json", "--plot", str(plot), "--run-dir", str(run_dir)])
     try:
         out, err = proc.communicate(timeout=180)
@@ -50,7 +53,7 @@ def test_swarm_command_prints_the_simulator_summary_and_writes_its_plots(tmp_pat
     summary = json.loads(lines[0])
     for key in SIM_KEYS:
         assert key in summary, key
-    assert summary["scenario"] == "paper-test1-3agents" and summary["trials"] == 1
+    assert summary["scenario"] == "paper-test1-flight-3agents" and summary["trials"] == 1
     assert summary["located"] == 1 and summary["collisions"] == 0
     assert summary["swarm"]["agents"] == 3 and summary["swarm"]["start_to_located_s"] > 0
     assert len(summary["swarm"]["records"]) == 3
