@@ -32,6 +32,8 @@ from .world import NatNetOptions, World, WorldOptions
 
 __all__ = ["main", "build_parser"]
 
+GCS_PORT = 14550   # PX4 SITL's GCS link sends every vehicle here (etc/init.d-posix/px4-rc.mavlink)
+
 
 def _param(text: str) -> tuple[str, float]:
     name, sep, value = text.partition("=")
@@ -70,9 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vehicle i sends MAVLink to 127.0.0.1:BASE+i (default 14540, as PX4 SITL)")
     p.add_argument("--bind-port-base", type=int, default=0,
                    help="vehicle i's own socket binds BASE+i (default: any free port; PX4 uses 14580+i)")
-    p.add_argument("--gcs-port", type=int, default=None,
-                   help="also send every vehicle's MAVLink to 127.0.0.1:PORT (PX4 SITL's GCS link: 14550, "
-                        "where QGroundControl listens; it tells vehicles apart by system id)")
+    p.add_argument("--gcs-port", type=int, default=GCS_PORT,
+                   help=f"also send every vehicle's MAVLink to 127.0.0.1:PORT, PX4 SITL's GCS link (default "
+                        f"{GCS_PORT}, as PX4: QGroundControl and MAVProxy listen there and tell vehicles "
+                        "apart by system id; 0: no GCS link)")
     p.add_argument("--control-port", type=int, default=0, help="fault-injection UDP port (default: any free)")
     p.add_argument("--physics-hz", type=float, default=100.0, help="fixed physics rate [Hz] (default 100)")
     g = p.add_argument_group("dynamics (for every vehicle; given here they override a scenario's dynamics; "
@@ -100,7 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "a vehicles file's 'autopilot:' keys override these per vehicle)")
     x.add_argument("--px4-like", action="store_true",
                    help="all of the below at once, with the noise measured on PX4 v1.16 SIH "
-                        f"(height {PX4_LIKE.gps_height_noise_m:g} m, horizontal {PX4_LIKE.ekf_position_noise_m:g} m)")
+                        f"(height {PX4_LIKE.gps_height_noise_m:g} m, horizontal {PX4_LIKE.ekf_position_noise_m:g} m, "
+                        f"velocity {PX4_LIKE.ekf_velocity_noise_mps:g} m/s)")
     x.add_argument("--px4-timings", action="store_true",
                    help=f"PX4's pace: {PX4_SPOOL_UP_S:g} s spool-up (after arming and the takeoff command), takeoff speed ramp (MPC_TKO_RAMP_T) and "
                         "done within NAV_MC_ALT_RAD, SIH's slow answer to offboard velocity setpoints, "
@@ -114,6 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="EKF-like height error (std [m], wanders over seconds): the ground and home are not at z = 0")
     x.add_argument("--ekf-position-noise", type=_metres, default=None, metavar="M",
                    help="EKF-like horizontal position error (std [m], wanders over seconds)")
+    x.add_argument("--ekf-velocity-noise", type=float, default=None, metavar="M/S",
+                   help="EKF-like horizontal velocity error (std [m/s], wanders over seconds); PX4 flies "
+                        "its velocity estimate, so a velocity setpoint drifts the vehicle by it")
     x.add_argument("--px4-streams", action="store_true",
                    help="PX4's extra API-link streams (HIGHRES_IMU, ODOMETRY, ATTITUDE_QUATERNION, ...)")
     n = p.add_argument_group("virtual OptiTrack (NatNet 4.1)")
@@ -178,6 +185,8 @@ def _autopilot(args) -> AutopilotProfile:
         changes["gps_height_noise_m"] = args.gps_height_noise
     if args.ekf_position_noise is not None:
         changes["ekf_position_noise_m"] = args.ekf_position_noise
+    if args.ekf_velocity_noise is not None:
+        changes["ekf_velocity_noise_mps"] = args.ekf_velocity_noise
     if args.px4_streams:
         changes["streams"] = "px4"
     return replace(ap, **changes)

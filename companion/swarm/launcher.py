@@ -14,10 +14,12 @@ Sequence (each step bounded by a timeout, each failure a clear message):
 5. wait until every agent is alive on the mesh and ready (airborne, waiting for start),
    then send `start` (re-sent until every agent has left the waiting phase);
 6. watch: sample the trajectories, redraw the live table, stop when the target is located
-   (the simulator's own metrics on the observed track) or at the timeout;
+   (the simulator's own metrics on the observed track; with PX4 members, also a centroid
+   settled at the target) or at the timeout;
 7. send `land` (re-sent), wait for every agent to land and exit, SIGTERM (an agent lands on
    SIGTERM) then SIGKILL what is left, agents first, the autopilots (stub, PX4) last;
-8. evaluate the observed trajectories with the simulator's metrics and summary.
+8. evaluate the observed trajectories with the simulator's metrics and summary, and the PX4
+   vehicles' collisions again on SIH's ground truth.
 
 Steps 2-7 run inside try/finally around the ProcessSupervisor, so an exception, Ctrl-C or
 SIGTERM anywhere still ends every process this launcher started, each by its process group.
@@ -25,7 +27,8 @@ SIGTERM anywhere still ends every process this launcher started, each by its pro
 The stub's vehicles fly in its local frame, which is the world; the stub's global origin is
 PX4's default home, and the PX4 homes are placed around that same origin, so a mixed swarm
 shares one world. Whether agents located or collided is judged, for every vehicle alike, from
-the positions the agents publish on the mesh; the stub's own truth covers its vehicles only.
+the positions the agents publish on the mesh; the stub's own truth covers its vehicles, SIH's
+ground truth (read on each PX4's GCS link) the PX4 vehicles among themselves.
 """
 
 from __future__ import annotations
@@ -51,15 +54,19 @@ from companion.swarm.configs import (
     AgentPlan, AutopilotLink, resize_scenario, validate_drone_config, write_drone_configs,
 )
 from companion.swarm.observer import ObservedState, SwarmObserver
+from companion.swarm.orphan import LandingOutcome, land_vehicle
 from companion.swarm.ports import SwarmPorts, allocate_swarm_ports
-from companion.swarm.procs import Child, ChildExited, ProcessSupervisor, parse_ready_line
+from companion.swarm.procs import Child, ChildExited, ProcessSupervisor, describe_exit, parse_ready_line
 from companion.swarm.px4 import (
     DEFAULT_INSTANCES, Px4Build, Px4StartError, Px4Vehicle, allocate_instances, find_px4_build,
-    fresh_dir, link_px4_commands, plan_vehicles, px4_argv, px4_env, ready_line,
+    bound_udp_ports, fresh_dir, link_px4_commands, plan_vehicles, px4_argv, px4_env, ready_line,
 )
-from companion.swarm.summary import any_collision, eps_for_scenario, evaluate_members
+from companion.swarm.px4_truth import Px4Truth, truth_judgement
+from companion.swarm.summary import any_collision, eps_for_scenario, evaluate_members, fill_unheard
 from companion.swarm.table import AgentView, LiveDisplay, SwarmView
-from companion.swarm.trajectory import TrackRecorder, centroid_path, centroid_settled, centroid_speed
+from companion.swarm.trajectory import (
+    TrackRecorder, centroid_path, centroid_settled, centroid_speed, closest_pair,
+)
 
 # Thesis test 1 as it is flown: paper-test1 plus the chapter-3 non-collision (DESIGN section 2:
 # anything that flies runs the safety suite; without it agents merge along the barrier).
@@ -178,7 +185,8 @@ class SwarmResult:
     run_dir: Path | None
     error: str | None = None
     located: bool = False
-    collision: bool = False
+    collision: bool = False             # an agent and an obstacle
+    agent_collision: bool = False       # two agents closer than two agent radii
     metrics: Any = None                 # companion.sim.metrics.TrialMetrics
     eps_m: float | None = None          # [14], the default success tolerance
     summary: dict[str, Any] | None = None
@@ -187,6 +195,7 @@ class SwarmResult:
     members: np.ndarray | None = None   # (N,) bool: agents counted for "located"
     wall_launch_to_start_s: float | None = None
     t_all_offboard_s: float | None = None  # mission time when every agent was flying offboard
+    t_flight_end_s: float | None = None    # mission time when the flight ended (located, timeout, ...)
     wall_start_to_located_s: float | None = None
     wall_launch_to_located_s: float | None = None
     phases: dict[int, list[tuple[float | None, str]]] = field(default_factory=dict)
@@ -267,6 +276,9 @@ class Launcher:
         self.observer_factory = observer_factory
         self.result = SwarmResult(exit_code=1, scenario=None, run_dir=None)
         self._px4_launch: tuple[Px4Build, Path] | None = None  # build folder, binary to start
+        self._landing_tasks: dict[int, asyncio.Future[LandingOutcome]] = {}  # by agent index
+        self.landings: dict[int, LandingOutcome] = {}  # the launcher's landings, by agent index
+        self._exits_said: set[int] = set()  # agent indices whose exit the launcher announced
 
     def say(self, text: str) -> None:
         if self.display is not None:
@@ -300,6 +312,8 @@ class Launcher:
         sitl: Child | None = None
         agents: dict[int, Child] = {}
         px4: dict[int, Px4Vehicle] = {}
+        plans: list[AgentPlan] = []
+        truth: Px4Truth | None = None
         try:
             if with_stub:
                 sitl = await self.sup.spawn(
@@ -309,6 +323,10 @@ class Launcher:
             if build is not None:
                 await self._start_px4(build, scenario, px4_indices, run_dir, px4)
             ready = await self._wait_autopilots(sitl, px4, ports, n) if with_stub or px4 else {}
+            if px4:
+                truth = Px4Truth(opts.origin)
+                for i, v in px4.items():
+                    truth.follow(i, bound_udp_ports(v.instance)["gcs"], v.system_id)
             natnet = natnet_from_ready(ready, n) if with_stub else None
             if opts.mocap_agents and natnet is None:
                 raise LaunchError("--mocap-agents needs the SITL world's virtual OptiTrack, "
@@ -354,14 +372,22 @@ class Launcher:
                 track = await self._fly(ctx)
                 if sitl is not None:
                     # The stub's truth covers its own vehicles only; PX4 vehicles are judged,
-                    # like every vehicle, from what their agents say on the mesh.
+                    # like every vehicle, from what their agents say on the mesh, and their
+                    # collisions again on SIH's ground truth (companion.swarm.px4_truth).
                     res.notes["sitl_status_at_end"] = await _sitl_status(ctx)
                 if res.wall_start_to_located_s is not None:
                     res.wall_launch_to_located_s = res.wall_launch_to_start_s + res.wall_start_to_located_s
                 await self._land(ctx)
                 res.notes.update(ctx.notes)
             finally:
-                await asyncio.shield(self.sup.stop_all())  # agents land, then the autopilots stop
+                task = asyncio.current_task()
+                if task is not None and task.cancelling():
+                    self.say(f"[swarm] interrupted: every agent lands (SIGTERM; SIGKILL after "
+                             f"{self.sup.grace_s:.0f} s), then the autopilots stop; "
+                             "Ctrl-C again ends everything at once")
+                # agents land, the launcher lands what a dead agent left in the air, then the
+                # autopilots stop
+                await asyncio.shield(self._end_agents(plans, agents))
                 stats = getattr(observer, "stats", None)
                 if stats is not None:
                     res.notes["observer_mesh_stats"] = stats
@@ -371,11 +397,22 @@ class Launcher:
             # started outlives this call, PX4 instances included.
             await asyncio.shield(self.sup.stop_all())
             res.px4 = [v.summary() for _, v in sorted(px4.items())]
+            if truth is not None:
+                truth.close()
+            # also after Ctrl-C: every record is readable when the launcher returns
+            res.records = sorted(q for p in plans if p.records_dir.is_dir()
+                                 for q in p.records_dir.rglob("*") if q.is_file())
+            self._repair_records(res.records)
+            self._merge_records(res.records, run_dir, scenario)
+            res.notes["launcher_landings"] = {
+                plans[i].agent_id: {"outcome": o.outcome, "detail": o.detail, "seconds": round(o.seconds, 2)}
+                for i, o in sorted(self.landings.items())}
         res.sitl_exit_code = None if sitl is None else sitl.returncode
-        res.agent_exit_codes = {p.agent_id: agents[p.index].returncode for p in plans}
-        res.records = sorted(q for p in plans if p.records_dir.is_dir()
-                             for q in p.records_dir.rglob("*") if q.is_file())
+        res.agent_exit_codes = {p.agent_id: agents[p.index].returncode for p in plans if p.index in agents}
         self._evaluate(scenario, track)
+        if truth is not None and ctx.t_start is not None:
+            self._judge_truth(scenario, track, truth, {i: px4[i].agent_id for i in sorted(px4)},
+                              ctx.t_start)
         return res
 
     # ------------------------------------------------------------------------ autopilots
@@ -596,6 +633,8 @@ class Launcher:
                         lost.add(v.name)
                         self.say(f"[swarm] t={t:.1f} s: PX4 instance {v.instance} (agent "
                                  f"{v.agent_id}) exited with code {v.child.returncode}")
+                for p in ctx.plans:
+                    self._land_if_orphaned(p, ctx.agents.get(p.index), f"t={t:.1f} s")
                 if not any(c.alive for c in ctx.agents.values()):
                     self.say("[swarm] every agent process has exited")
                     break
@@ -611,6 +650,7 @@ class Launcher:
                             outcome, asyncio.CancelledError):
                         raise outcome
         self.result.members = self._members(ctx, ctx.observer.latest(), time.monotonic())
+        self.result.t_flight_end_s = round(ctx.mission_time(), 2)
         return track
 
     def _members(self, ctx: SwarmContext, states: dict[int, ObservedState], now: float) -> np.ndarray:
@@ -648,6 +688,7 @@ class Launcher:
                 loop_hz=st.loop_hz if st else None,
                 age_s=now - st.received_at if st else None,
                 alive=ctx.agents[p.index].alive,
+                gone=describe_exit(ctx.agents[p.index].returncode),
             ))
         err = speed = None
         if track is not None and len(track) and members is not None and members.any():
@@ -679,7 +720,100 @@ class Launcher:
                      f"SIGTERM ({', '.join(c.name for c in still)})")
             await self.sup.stop(still, grace_s=20.0)
 
+    # ------------------------------------------------------------------- dead agents' vehicles
+    def _land_if_orphaned(self, plan: AgentPlan, child: Child | None, when: str,
+                          announce_clean: bool = True) -> None:
+        """An agent that ended other than cleanly may have left its vehicle in the air (killed,
+        crashed, or let go of it): land it through the agent's own autopilot link, once.
+        A clean exit (0) is an agent that landed its vehicle, or never took it."""
+        if child is None or child.alive or plan.index in self._landing_tasks:
+            return
+        if child.returncode == 0:
+            if announce_clean and plan.index not in self._exits_said:
+                self._exits_said.add(plan.index)
+                self.say(f"[swarm] {when}: agent {plan.agent_id} {describe_exit(0)}")
+            return
+        self._exits_said.add(plan.index)
+        self.say(f"[swarm] {when}: agent {plan.agent_id} {describe_exit(child.returncode)}: the "
+                 f"launcher lands its vehicle ({plan.autopilot_url}, system {plan.system_id})")
+        task = asyncio.ensure_future(asyncio.to_thread(land_vehicle, plan.autopilot_url, plan.system_id))
+
+        def report(t: asyncio.Future[LandingOutcome]) -> None:
+            if t.cancelled():
+                return
+            outcome = t.result()
+            self.landings[plan.index] = outcome
+            self.say(f"[swarm] the launcher's landing of agent {plan.agent_id}'s vehicle: {outcome.describe()}")
+
+        task.add_done_callback(report)
+        self._landing_tasks[plan.index] = task
+
+    async def _end_agents(self, plans: list[AgentPlan], agents: dict[int, Child]) -> None:
+        """Stop every agent (each lands on SIGTERM; SIGKILL after the grace period), land what
+        the dead ones left in the air, then stop everything else (the autopilots)."""
+        await self.sup.stop(list(agents.values()))
+        for p in plans:
+            self._land_if_orphaned(p, agents.get(p.index), "at the end", announce_clean=False)
+        if self._landing_tasks:
+            await asyncio.gather(*self._landing_tasks.values(), return_exceptions=True)
+        await self.sup.stop_all()
+
+    def _repair_records(self, records: list[Path]) -> None:
+        """Every flight record readable by the standard MCAP reader: a killed agent's (no
+        footer) is rewritten with what it holds (companion.app.records.repair_record)."""
+        from companion.app.records import COMPLETE, repair_record
+
+        repaired = []
+        for path in records:
+            if path.suffix != ".mcap":
+                continue
+            outcome = repair_record(path)
+            if outcome.state != COMPLETE:
+                repaired.append({"record": str(path), "state": outcome.state,
+                                 "messages": outcome.messages, "detail": outcome.detail})
+                self.say(f"[swarm] flight record {path.name} was not finished by its agent: "
+                         f"{outcome.state}, {outcome.messages} messages ({outcome.detail})")
+        self.result.notes["records_repaired"] = repaired
+
+    def _merge_records(self, records: list[Path], run_dir: Path, scenario: Scenario) -> None:
+        """The one-swarm record, RUN_DIR/swarm.mcap (companion.app.records.merge_records)."""
+        from companion.app.records import merge_records
+
+        mcaps = [p for p in records if p.suffix == ".mcap"]
+        if not mcaps:
+            return
+        out = run_dir / "swarm.mcap"
+        try:
+            n = merge_records(mcaps, out, scenario)
+        except Exception as e:   # the flight's outcome stands without it; say why it is missing
+            self.say(f"[swarm] no swarm record: {e!r}")
+            return
+        self.result.notes["swarm_record"] = str(out)
+        self.say(f"[swarm] swarm record (every agent, one time axis; Foxglove): {out} ({n} messages)")
+
     # ------------------------------------------------------------------------- evaluation
+    def _judge_truth(self, scenario: Scenario, track: TrackRecorder, truth: Px4Truth,
+                     agent_ids: dict[int, int], t_start: float) -> None:
+        """Collisions judged again on SIH's ground truth of the PX4 vehicles (among themselves
+        and with the obstacles): what the agents estimate is not where the vehicles are."""
+        res = self.result
+        times, _ = track.arrays()
+        if len(times) == 0:
+            return
+        indices = list(agent_ids)
+        positions = truth.positions_at(times + t_start, indices)
+        points, radii = _obstacle_points(scenario)
+        judged = truth_judgement(positions, points, radii, scenario.agents.agent_radius, times)
+        judged["agents"] = [agent_ids[i] for i in indices]
+        judged["samples"] = {str(agent_ids[i]): len(truth.tracks[i].times) for i in indices}
+        if truth.errors:
+            judged["errors"] = {str(agent_ids[i]): e for i, e in truth.errors.items()}
+        res.notes["px4_truth"] = judged
+        res.collision |= bool(judged["collision"])
+        res.agent_collision |= bool(judged["agent_collision"])
+        if res.collision or res.agent_collision:
+            res.exit_code = 1
+
     def _evaluate(self, scenario: Scenario, track: TrackRecorder) -> None:
         res = self.result
         times, positions = track.arrays()
@@ -697,7 +831,33 @@ class Launcher:
         res.located = located_by is not None
         res.notes["located_by"] = located_by
         res.collision = bool(metrics.collision) or any_collision(scenario, times, positions, eps)
-        res.exit_code = 0 if res.located and not res.collision else 1
+        res.agent_collision = bool(metrics.agent_collision)
+        closest = closest_pair(times, fill_unheard(positions)[:, members, :])
+        if closest is not None:
+            sep, t, i, j = closest
+            ids = [int(a) for a, m in zip(track.agent_ids, members) if m]
+            a, b = ids[i], ids[j]
+            res.notes["closest_pair"] = {
+                "separation_m": round(sep, 3), "t_s": round(t, 2), "agents": [a, b],
+                "phases": [_phase_at(res.phases.get(a, []), t), _phase_at(res.phases.get(b, []), t)]}
+        # two agents closer than two agent radii collided as surely as an agent and an obstacle
+        res.exit_code = 0 if res.located and not res.collision and not res.agent_collision else 1
+
+
+def _phase_at(history: list[tuple[float | None, str]], t: float) -> str | None:
+    """An agent's phase at mission time t from its (time, phase) changes."""
+    phase = None
+    for when, what in history:
+        if when is None or when <= t:
+            phase = what
+    return phase
+
+
+def _obstacle_points(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The scenario's obstacle points (M, 2) [m] and their physical radii (M,) [m]."""
+    specs = scenario.obstacles or ()
+    points = np.array([o.at for o in specs], dtype=float).reshape(-1, 2)
+    return points, np.array([o.radius for o in specs], dtype=float)
 
 
 async def _sitl_status(ctx: SwarmContext) -> dict[str, Any] | None:
