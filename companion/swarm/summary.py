@@ -151,7 +151,7 @@ def write_plots(result, base: Path, eps_m: float) -> list[str]:
     fig = plots.plot_trajectories(sc, [positions],
                                   title=f"{sc.name}: SITL swarm, algorithm {algorithm}")
     out.append(plots.save(fig, traj_path))
-    tol = sc.success.tolerance_m or eps_m
+    tol = sc.success_tolerance()
     fig = plots.plot_centroid(sc, times, [positions], tolerance_m=tol,
                               title=f"{sc.name}: formation centroid (SITL), algorithm {algorithm}")
     out.append(plots.save(fig, cen_path))
