@@ -111,7 +111,8 @@ def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
             return "-" if v is None else f"{v:.3f} m"
         print(f"  PX4 ground truth (agents {', '.join(map(str, truth['agents']))}): min obstacle distance "
               f"{metres(truth['min_obstacle_distance_m'])}, min agent separation "
-              f"{metres(truth['min_agent_separation_m'])}"
+              f"{metres(truth['min_agent_separation_m'])} "
+              f"(horizontally {metres(truth.get('min_agent_separation_horizontal_m'))})"
               f"{', COLLISION' if truth['collision'] or truth['agent_collision'] else ''}")
     for v in result.px4:
         print(f"  agent {v['agent']}: PX4 instance {v['instance']} (pid {v['pid']}, "

@@ -30,13 +30,14 @@ GCS_SYSTEM_ID = 250
 
 @dataclass
 class TruthTrack:
-    """One vehicle's true horizontal positions: times [s, time.monotonic()] and world (x, y) [m]."""
+    """One vehicle's true positions: times [s, time.monotonic()] and world (x, y, z) [m], z the
+    altitude above mean sea level (only differences between vehicles count)."""
 
     times: list[float] = field(default_factory=list)
-    xy: list[tuple[float, float]] = field(default_factory=list)
+    xyz: list[tuple[float, float, float]] = field(default_factory=list)
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.asarray(self.times, dtype=float), np.asarray(self.xy, dtype=float).reshape(-1, 2)
+        return np.asarray(self.times, dtype=float), np.asarray(self.xyz, dtype=float).reshape(-1, 3)
 
 
 class Px4Truth:
@@ -85,7 +86,7 @@ class Px4Truth:
                 x, y = self.origin.global_to_world(msg.lat * 1e-7, msg.lon * 1e-7)
                 with self._lock:
                     track.times.append(time.monotonic())
-                    track.xy.append((x, y))
+                    track.xyz.append((x, y, msg.alt * 1e-3))
         except Exception as e:
             self.errors[index] = repr(e)
         finally:
@@ -97,9 +98,9 @@ class Px4Truth:
             th.join(timeout=2.0)
 
     def positions_at(self, times: np.ndarray, indices: list[int]) -> np.ndarray:
-        """(T, K, 2) true positions of the agents ``indices`` at ``times`` [s, monotonic],
+        """(T, K, 3) true positions of the agents ``indices`` at ``times`` [s, monotonic],
         interpolated; NaN outside each vehicle's truth record."""
-        out = np.full((len(times), len(indices), 2), np.nan)
+        out = np.full((len(times), len(indices), 3), np.nan)
         with self._lock:
             arrays = {i: self.tracks[i].arrays() for i in indices if i in self.tracks}
         for k, i in enumerate(indices):
@@ -109,35 +110,40 @@ class Px4Truth:
             if len(t) < 2:
                 continue
             inside = (times >= t[0]) & (times <= t[-1])
-            for axis in range(2):
+            for axis in range(3):
                 out[inside, k, axis] = np.interp(times[inside], t, xy[:, axis])
         return out
 
 
 def truth_judgement(positions: np.ndarray, obstacles: np.ndarray, obstacle_radii: np.ndarray,
                     agent_radius: float, times: np.ndarray | None = None) -> dict[str, float | bool | None]:
-    """Closest approaches in true positions (T, K, 2) [m]: between any two vehicles, and to
-    any obstacle point; a collision is an agent closer than two agent radii to another, or
-    than obstacle radius + agent radius to an obstacle (the simulator's rules). ``times``
-    (T,) [s]: when the closest pair was closest is reported too."""
+    """Closest approaches in true positions (T, K, 3) [m]: between any two vehicles, and to
+    any obstacle point. Two vehicles collide closer than two agent radii in space (they fly at
+    different heights, so a horizontal pass above one another is reported but is no contact);
+    a vehicle and an obstacle (a vertical pole at the point) closer than obstacle radius +
+    agent radius horizontally, the simulator's rule. ``times`` (T,) [s]: when the closest pair
+    was closest is reported too."""
     p = np.asarray(positions, dtype=float)
     result: dict[str, float | bool | None] = {
-        "min_agent_separation_m": None, "min_agent_separation_t_s": None, "agent_collision": False,
+        "min_agent_separation_m": None, "min_agent_separation_t_s": None,
+        "min_agent_separation_horizontal_m": None, "agent_collision": False,
         "min_obstacle_distance_m": None, "collision": False}
     if p.shape[1] >= 2:
-        d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1)
         iu = np.triu_indices(p.shape[1], 1)
-        pairs = d[:, iu[0], iu[1]]
+        diff = p[:, iu[0], :] - p[:, iu[1], :]                 # (T, pairs, 3)
+        pairs = np.linalg.norm(diff, axis=-1)
+        horizontal = np.linalg.norm(diff[..., :2], axis=-1)
         if np.isfinite(pairs).any():
             k = int(np.nanargmin(np.where(np.isfinite(pairs), pairs, np.inf).min(axis=1)))
             sep = float(np.nanmin(pairs))
             result["min_agent_separation_m"] = sep
+            result["min_agent_separation_horizontal_m"] = float(np.nanmin(horizontal))
             if times is not None:
                 result["min_agent_separation_t_s"] = float(np.asarray(times)[k])
             result["agent_collision"] = bool(sep < 2.0 * agent_radius)
     obs = np.asarray(obstacles, dtype=float).reshape(-1, 2)
     if len(obs) and p.shape[1]:
-        d = np.linalg.norm(p[:, :, None, :] - obs[None, None], axis=-1)   # (T, K, M)
+        d = np.linalg.norm(p[:, :, None, :2] - obs[None, None], axis=-1)   # (T, K, M)
         if np.isfinite(d).any():
             result["min_obstacle_distance_m"] = float(np.nanmin(d))
             with np.errstate(invalid="ignore"):

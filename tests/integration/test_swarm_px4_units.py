@@ -345,15 +345,20 @@ def test_truth_is_judged_by_the_simulators_collision_rules():
     from companion.swarm.px4_truth import truth_judgement
 
     t = np.linspace(0.0, 1.0, 11)
-    a = np.stack([t, np.zeros_like(t)], 1)                 # agent 1 flies along x
-    b = np.stack([np.ones_like(t), 0.5 - 0.35 * t], 1)      # agent 2 comes to 0.15 m of (1, 0)
+    a = np.stack([t, np.zeros_like(t), np.full_like(t, 1.0)], 1)               # agent 1 along x
+    b = np.stack([np.ones_like(t), 0.5 - 0.35 * t, np.full_like(t, 1.0)], 1)   # 0.15 m of (1, 0)
     pos = np.stack([a, b], 1)
     j = truth_judgement(pos, np.array([[3.0, 0.0]]), np.array([0.1]), 0.1, t)
     assert j["min_agent_separation_m"] == pytest.approx(0.15) and j["min_agent_separation_t_s"] == 1.0
     assert j["agent_collision"] is True                     # closer than two agent radii
     assert j["min_obstacle_distance_m"] == pytest.approx(2.0)
     assert j["collision"] is False
-    j = truth_judgement(pos, np.array([[0.5, 0.15]]), np.array([0.1]), 0.1)   # agent 1 passes under it
+    # the same pass 0.25 m higher: no contact, though horizontally as close
+    pos[:, 1, 2] = 1.25
+    j = truth_judgement(pos, np.zeros((0, 2)), np.zeros(0), 0.1, t)
+    assert j["min_agent_separation_horizontal_m"] == pytest.approx(0.15)
+    assert j["min_agent_separation_m"] == pytest.approx(np.hypot(0.15, 0.25)) and j["agent_collision"] is False
+    j = truth_judgement(pos, np.array([[0.5, 0.15]]), np.array([0.1]), 0.1)   # agent 1 passes by it
     assert j["min_obstacle_distance_m"] == pytest.approx(0.15) and j["collision"] is True
     # a vehicle whose truth was never heard counts for nothing (NaN), not as a collision
     pos[:, 1] = np.nan
@@ -368,10 +373,11 @@ def test_truth_is_interpolated_to_the_track_and_nan_outside_its_record():
     from companion.swarm.px4_truth import Px4Truth, TruthTrack
 
     truth = Px4Truth(GeoOrigin())
-    truth.tracks[0] = TruthTrack(times=[10.0, 11.0, 12.0], xy=[(0.0, 0.0), (1.0, 2.0), (2.0, 2.0)])
+    truth.tracks[0] = TruthTrack(times=[10.0, 11.0, 12.0],
+                                 xyz=[(0.0, 0.0, 490.0), (1.0, 2.0, 491.0), (2.0, 2.0, 491.0)])
     p = truth.positions_at(np.array([9.0, 10.5, 11.5, 13.0]), [0, 1])
     assert np.isnan(p[0, 0]).all() and np.isnan(p[3, 0]).all()
-    assert p[1, 0] == pytest.approx([0.5, 1.0]) and p[2, 0] == pytest.approx([1.5, 2.0])
+    assert p[1, 0] == pytest.approx([0.5, 1.0, 490.5]) and p[2, 0] == pytest.approx([1.5, 2.0, 491.0])
     assert np.isnan(p[:, 1]).all()                          # agent 1 has no truth at all
 
 
