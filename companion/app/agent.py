@@ -752,24 +752,30 @@ class Agent:
         elif view.pose is None:
             f.hold_velocity()
         else:
-            result.cmd = self._run_law(view)
+            # The setpoint goes out as soon as the law has its velocity; what the next tick
+            # needs from this one (the controller's memory, the record, our state on the mesh)
+            # is stored after it.
+            v = self._run_law(view)
             sent = False
-            if decision.action is Action.FLY:
-                result.v_cmd = np.asarray(result.cmd.velocity, dtype=float)
-                sent = f.set_velocity_world(result.v_cmd)
-                if sent:
-                    result.setpoint_t = time.monotonic()   # MAVSDK has it: pose -> setpoint ends here
-            else:
-                f.hold_velocity()
-            if not sent:  # the law's velocity did not go out: predict from the zero that did
-                result.v_cmd = np.zeros(2)
-                self.controller.record_command(self._mission_time(view.now), result.v_cmd)
+            try:
+                if decision.action is Action.FLY:
+                    sent = f.set_velocity_world(v)
+                    if sent:
+                        result.setpoint_t = time.monotonic()   # MAVSDK has it: pose -> setpoint ends here
+                else:
+                    f.hold_velocity()
+            finally:
+                # the law's velocity did not go out: the delay compensation predicts from the
+                # zero that did
+                result.v_cmd = np.array(v, dtype=float) if sent else np.zeros(2)
+                result.cmd = self.controller.finish(None if sent else result.v_cmd)
             self._journal_events(view.pose.position[:2], view.peers)
         return result
 
-    def _run_law(self, view: TickView):
-        """The control core on this tick's pose and neighbours: the agent's one call of
-        ``AgentController.step`` (the same code the simulator runs). ``view`` carries what a
+    def _run_law(self, view: TickView) -> np.ndarray:
+        """The control core's velocity on this tick's pose and neighbours: the agent's one call
+        of ``AgentController.command`` (the same code the simulator runs; ``finish`` follows
+        once the setpoint is out). ``view`` carries what a
         delay-aware law needs besides: the pose's age, each neighbour's age, velocity,
         commanded velocity and prediction (companion.app.ports.Peer)."""
         p2 = view.pose.position[:2]
@@ -797,8 +803,8 @@ class Agent:
                 age_s=np.asarray([p.age_s for p in peers], dtype=float))
         vel = view.pose.velocity if view.pose.velocity is not None else self.flight.telemetry.velocity
         measured = None if vel is None else np.asarray(vel, dtype=float)[:2]
-        return self.controller.step(self._mission_time(view.now), p2, J, nb, obs_pos, obs_ids,
-                                    measured_velocity=measured if view.pose_fresh else None)
+        return self.controller.command(self._mission_time(view.now), p2, J, nb, obs_pos, obs_ids,
+                                       measured_velocity=measured if view.pose_fresh else None)
 
     def _mission_time(self, now: float) -> float:
         return now - (self.mission_t0 or now)

@@ -1,7 +1,9 @@
 """The per-agent controller that flight uses: one agent, one tick at a time.
 
 ``AgentController.step`` is ``Law.step`` (the simulator's batched path) with a batch of one:
-no second implementation of any equation.
+no second implementation of any equation. Flight splits it where the setpoint goes out:
+``command`` gives the velocity, ``finish`` (after the send) stores what the next tick needs and
+returns the whole ``AgentCommand``; ``step`` is the two in a row.
 """
 
 from __future__ import annotations
@@ -112,6 +114,7 @@ class AgentController:
         self._ids_distinct = False
         self._last_mode = self._last_frame = None
         self.last: StepResult | None = None
+        self._pending = None  # (StepResult, J, obstacle ids, count) between command and finish
 
     def _set_slots(self, slots: np.ndarray) -> None:
         """Validate a new set of neighbour slots and lay the padded buffers out for it."""
@@ -161,7 +164,16 @@ class AgentController:
     def step(self, t: float, position, signal: float, neighbours: NeighbourObs,
              obstacle_positions=None, obstacle_ids=None, boundary_on: bool | None = None,
              u_extra=None, measured_velocity=None) -> AgentCommand:
-        """One control tick.
+        """One control tick: ``command`` then ``finish`` (arguments: ``command``)."""
+        self.command(t, position, signal, neighbours, obstacle_positions, obstacle_ids,
+                     boundary_on, u_extra, measured_velocity)
+        return self.finish()
+
+    def command(self, t: float, position, signal: float, neighbours: NeighbourObs,
+                obstacle_positions=None, obstacle_ids=None, boundary_on: bool | None = None,
+                u_extra=None, measured_velocity=None) -> np.ndarray:
+        """The velocity of one control tick (2,) [m/s, world], finite, |v| <= max_speed. Call
+        ``finish`` next, once the velocity is sent (or not): the tick's memory is stored there.
 
         t: seconds since mission start (rotating formation [24]); position: (2,) [m, world];
         signal: own measured J; neighbours: NeighbourObs; obstacle_positions (M, 2) [m, world]
@@ -173,6 +185,8 @@ class AgentController:
         ``t`` must not decrease. Raises ValueError on non-finite or malformed input (never
         commands a NaN).
         """
+        if self._pending is not None:
+            raise RuntimeError("AgentController.command called twice without finish")
         pos = np.asarray(position, dtype=float).reshape(-1)
         if pos.shape != (2,) or not (math.isfinite(pos[0]) and math.isfinite(pos[1])):
             raise ValueError(f"position must be 2 finite numbers [m], got {position!r}")
@@ -250,7 +264,7 @@ class AgentController:
                 if not math.isfinite(float(v_meas.sum())):
                     v_meas = None  # a broken velocity estimate teaches the estimator nothing
             nb_pred, nb_v = self._predicted_neighbours(neighbours, nb)
-        r = self._law.step(self._state, p1, np.array([J]), F_own, nb, mask,
+        r = self._law.command(self._state, p1, np.array([J]), F_own, nb, mask,
                            F_nb, ob_rel, ob_mode, ob_frame, boundary_on, extra,
                            now=float(t), v_meas=v_meas, nb_pred=nb_pred, nb_v=nb_v)
         # The final clamp turns a non-finite vector into zero so that nothing ever commands a
@@ -258,8 +272,27 @@ class AgentController:
         # (the agent then holds, lands and exits non-zero).
         if not math.isfinite(sum(float(t.sum()) for t in r.terms.values()) + float(r.shared[0])):
             bad = [name for name, t in r.terms.items() if not math.isfinite(float(t.sum()))]
+            self._law.remember(self._state, r)  # the tick happened: the next one goes on from it
             raise ValueError(f"control law produced a non-finite {', '.join(bad) or 'shared signal'}"
                              " term (a parameter or input out of range)")
+        self._pending = (r, J, ids, m)
+        return r.v[:, 0]
+
+    def finish(self, sent=None) -> AgentCommand:
+        """After ``command``: store what the next tick needs (own sample memory, gradient
+        estimate, obstacle table, and with delay compensation the command that really went out)
+        and return the tick's ``AgentCommand``. sent: the velocity that was sent instead of the
+        law's (2,) [m/s] (zero for a hold or a refused setpoint); None: the law's went out."""
+        if self._pending is None:
+            raise RuntimeError("AgentController.finish called without command")
+        r, J, ids, m = self._pending
+        self._pending = None
+        sent_v = None
+        if sent is not None and self._state.predictor is not None:
+            sent_v = np.asarray(sent, dtype=float).reshape(2, 1)
+            if not math.isfinite(float(sent_v.sum())):
+                raise ValueError(f"sent velocity must be 2 finite numbers [m/s], got {sent!r}")
+        self._law.remember(self._state, r, sent_v)
         self.last = r
         modes = r.mode[:, 0].tolist()
         cs, sn = r.frame[:, :, 0].tolist()

@@ -132,6 +132,10 @@ class CommandHistory:
         self._order = self._order_times = self._order_list = None
         self._cached = None  # (t, state_at(t)) of the last scalar lookup until the next push
         self._batch_index = np.arange(math.prod(batch))
+        # e^(-dt/tau) of the one-entry lookup, with _decay's arithmetic: which lags have memory,
+        # and the divisor (1 where tau = 0), computed once instead of every lookup
+        self._lag_on = self.lags > 0.0
+        self._lag_div = np.where(self._lag_on, self.lags, 1.0)
 
     def _ordered_times(self) -> tuple[np.ndarray, np.ndarray]:
         """Ring indices from the oldest entry to the newest, and their times (kept until the
@@ -145,7 +149,7 @@ class CommandHistory:
     def _decay_of(self, dt: float) -> np.ndarray:
         """e^(-dt/tau) for every lag of the history at one dt (L,), by the same arithmetic as
         the batched lookup (one agent alone and in a batch stay bit-identical)."""
-        return _decay(np.float64(dt), self.lags)
+        return np.where(self._lag_on, np.exp(-dt / self._lag_div), 0.0)
 
     def _entry(self, t) -> tuple[np.ndarray, np.ndarray]:
         """Ring index of the entry in force at each time t (any shape), and t minus its time
@@ -171,9 +175,9 @@ class CommandHistory:
         nl = len(self.lags)
         if self.count == 0:
             return np.zeros((2, *self.batch)), np.zeros((nl, 2, *self.batch))
-        if np.ndim(t) and np.size(t) == 1:
+        if not isinstance(t, float) and np.ndim(t) and np.size(t) == 1:
             t = np.asarray(t).reshape(-1)[0]  # one agent: the one-entry lookup below
-        if np.ndim(t) == 0:  # one time for the whole batch: one entry
+        if isinstance(t, float) or np.ndim(t) == 0:  # one time for the whole batch: one entry
             t = float(t)
             if self._cached is not None and self._cached[0] == t:
                 return self._cached[1]
@@ -410,7 +414,8 @@ class Predictor:
         h = self.history
         x_now, y_now = h.state_at(now)
         x_then, y_then = h.state_at(now - H)
-        li = np.clip(np.searchsorted(h.lags, tau), 0, len(h.lags) - 1)  # tau is one of them
+        # tau is one of the lags: its index (np.clip's arithmetic, without its overhead)
+        li = np.minimum(np.maximum(np.searchsorted(h.lags, tau), 0), len(h.lags) - 1)
         if np.all(li == li.flat[0]):  # one lag for the whole batch (always for one agent)
             y_now, y_then = y_now[int(li.flat[0])], y_then[int(li.flat[0])]
         else:

@@ -65,6 +65,11 @@ class StepResult:
     terms: dict = field(default_factory=dict)  # name -> (2, *b) velocity term [m/s]
     predicted: np.ndarray | None = None  # (2, *b) where the command acts [m] (compensation)
     delay_s: np.ndarray | None = None  # (*b) dead time in use [s] (compensation)
+    # what ``Law.remember`` stores once the command is out: the own sample (x, y, shared value)
+    # (3, *b), the position it was taken at (2, *b), and the tick's time [s]
+    sample: np.ndarray | None = None
+    position: np.ndarray | None = None
+    now: float = 0.0
 
 
 class Law:
@@ -80,7 +85,20 @@ class Law:
     def step(self, state: LawState, pos, J, F, nb, nb_mask, nb_F, ob_rel, ob_mode, ob_frame,
              boundary_on=True, u_extra=None, *, now: float = 0.0, v_meas=None,
              nb_pred=None, nb_v=None) -> StepResult:
-        """One tick for a batch ``b``. Mutates ``state``.
+        """One tick for a batch ``b``: ``command`` then ``remember`` (arguments: ``command``).
+        Mutates ``state``."""
+        r = self.command(state, pos, J, F, nb, nb_mask, nb_F, ob_rel, ob_mode, ob_frame,
+                         boundary_on, u_extra, now=now, v_meas=v_meas, nb_pred=nb_pred, nb_v=nb_v)
+        self.remember(state, r)
+        return r
+
+    def command(self, state: LawState, pos, J, F, nb, nb_mask, nb_F, ob_rel, ob_mode, ob_frame,
+                boundary_on=True, u_extra=None, *, now: float = 0.0, v_meas=None,
+                nb_pred=None, nb_v=None) -> StepResult:
+        """The velocity of one tick for a batch ``b``, and everything the tick computed; what
+        the next tick needs from this one is stored by ``remember`` (flight calls it once the
+        velocity is sent: nothing of it changes this tick's command). Feeds the delay
+        estimator (``state`` changes there).
 
         pos (2, *b) own position [m]; J (*b) own measured signal; F (2, *b) own formation offset
         now (F_i(t)); nb (3, K, *b) neighbour slots: x, y [m], shared value; nb_mask (K, *b) 1 if
@@ -154,16 +172,25 @@ class Law:
             f = self._brake(v, at, nb_at, nb_v, nb_mask, comp.delay_s, nbatch, boundary_on)
             v = clamp_speed(keep + f * (v - keep), p.max_speed)
             terms["braking"] = v - v_safe
-        stored = mem.push(own, p.min_sample_spacing)
-        state.g, state.gvalid = g, gvalid
-        if comp is not None:
-            comp.history.push(now, v)
-            comp.curvature.update(stored, pos, g, gvalid)
         return StepResult(v=v, shared=shared, J=J, J_q=J_q, g=g, gvalid=gvalid,
                           avoiding=av.avoiding, mode=av.mode, frame=av.frame, barrier=av.barrier,
                           in_box=av.in_box, terms=terms,
                           predicted=None if comp is None else at,
-                          delay_s=None if comp is None else comp.delay_s)
+                          delay_s=None if comp is None else comp.delay_s,
+                          sample=own, position=pos, now=now)
+
+    def remember(self, state: LawState, result: StepResult, sent=None) -> None:
+        """What the next tick needs from this one (2.2.1's own-sample memory, the latest
+        gradient estimate, and with delay compensation the command history (P1) and the
+        curvature): call once per ``command``. sent (2, *b): the velocity that really went out
+        when it is not the law's (a hold's zero) [m/s]; None: the law's."""
+        p = self.params
+        stored = state.memory.push(result.sample, p.min_sample_spacing)
+        state.g, state.gvalid = result.g, result.gvalid
+        comp = state.predictor
+        if comp is not None:
+            comp.history.push(result.now, result.v if sent is None else sent)
+            comp.curvature.update(stored, result.position, result.g, result.gvalid)
 
     def _brake(self, v, at, nb_at, nb_v, nb_mask, delay_s, nbatch: int, boundary_on):
         """Delay compensation's margins, as a factor (*b) on the velocity: the closing speed
