@@ -161,7 +161,9 @@ class Sensing:
         self._radii = np.asarray([o.radius for o in self.scenario.obstacles], dtype=float)
 
     def J(self, p2: np.ndarray) -> float:
-        return float(np.asarray(self._signal.value(np.asarray(p2, dtype=float).reshape(1, 2))).reshape(-1)[0])
+        """J at one position (2,) [m, world]: the signal's own equation on the point itself
+        (its (N, 2) form reshapes and copies for the batch the simulator passes)."""
+        return float(self._signal.value_xy(np.asarray(p2, dtype=float)))
 
     def obstacles_near(self, p2: np.ndarray, extra: list[tuple[int, np.ndarray]] = ()) -> tuple[np.ndarray, np.ndarray]:
         pos = self._obstacles

@@ -155,7 +155,7 @@ class CommandHistory:
         """Ring index of the entry in force at each time t (any shape), and t minus its time
         (0 before the oldest entry)."""
         order, times = self._ordered_times()
-        k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, self.size - 1)
+        k = np.minimum(np.maximum(np.searchsorted(times, t, side="right") - 1, 0), self.size - 1)
         idx = order[k]
         t_k = self.times[idx]
         dt = np.where(np.isfinite(t_k) & (t >= t_k), t - np.where(np.isfinite(t_k), t_k, 0.0), 0.0)
@@ -430,7 +430,7 @@ def extrapolate_neighbours(predicted: np.ndarray, v_cmd: np.ndarray, age_s, hori
     """(P3): neighbours' predicted positions (2, K, *b) [m] moved on by their commanded
     velocities (2, K, *b) [m/s] over the age of their messages (K, *b) or scalar [s], at most
     ``horizon_s``: beyond it a neighbour's intent is too old to extrapolate further."""
-    age = np.clip(np.asarray(age_s, dtype=float), 0.0, horizon_s)
+    age = np.minimum(np.maximum(np.asarray(age_s, dtype=float), 0.0), horizon_s)  # np.clip's arithmetic
     return predicted + v_cmd * age
 
 

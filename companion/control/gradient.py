@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.control.layout import sum_items
+from companion.control.layout import stack_pair, sum_items
 
 
 #: The order of the least-squares moments in S (5, *b): R^T R = [[Sxx, Sxy], [Sxy, Syy]] and
@@ -58,7 +58,7 @@ def solve_moments(S: np.ndarray, degeneracy_tol: float):
     inv_det = valid / np.where(valid, det, 1.0)  # 1/det where valid, else 0: g = 0 (I = 0)
     gx = (Syy * Sxb - Sxy * Syb) * inv_det
     gy = (Sxx * Syb - Sxy * Sxb) * inv_det
-    g = np.stack([gx, gy])
+    g = stack_pair(gx, gy)
     # A finite but absurd signal (|J| ~ 1e300) could still overflow: never hand on a non-finite.
     # (The sum is finite whenever every element is: one reduction instead of two; a sum that
     # overflows only sends finite g through the exact check below, which keeps it.)

@@ -20,6 +20,17 @@ import math
 import numpy as np
 
 
+def stack_pair(a, b) -> np.ndarray:
+    """(2, *shape): a and b (equal shapes) as the two rows of one array, np.stack([a, b])'s
+    result without its per-call checks (a tick makes dozens of these from arrays of one
+    element, where the checks cost more than the copy)."""
+    a = np.asarray(a)
+    out = np.empty((2,) + a.shape, dtype=np.result_type(a, b))
+    out[0] = a
+    out[1] = b
+    return out
+
+
 def sum_items(x: np.ndarray, nbatch: int) -> np.ndarray:
     """Sum over the item axis, the one just before the last ``nbatch`` axes, sequentially."""
     axis = x.ndim - nbatch - 1

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.control.layout import sum_items
+from companion.control.layout import stack_pair, sum_items
 
 
 def segment_end(kappa: float, h: float, rho: float) -> float:
@@ -101,13 +101,13 @@ def box_geometry(rel, frame, h: float, x_end: float) -> BoxGeometry:
     in_box = (np.abs(u) <= h) & (np.abs(w) <= h)
     # the edge segments: y' = +h (mode 1) and y' = -h (mode 2), both x' in [x_end, -h]
     su = u - np.minimum(np.maximum(u, x_end), -h)
-    sw = np.stack([w - h, w + h])
+    sw = stack_pair(w - h, w + h)
     z_seg = su * su + sw * sw
     seg = z_seg < z_box
     z = np.where(seg, z_seg, z_box)
     # where each mode may be active
     behind = u < -h
-    valid = np.stack([~(behind & (w > h)), ~(behind & (w < -h))])
+    valid = stack_pair(~(behind & (w > h)), ~(behind & (w < -h)))
     return BoxGeometry(u=u, w=w, du=du, dw=dw, in_box=in_box, su=su, sw=sw, z=z, seg=seg,
                        valid=valid)
 
@@ -162,7 +162,7 @@ def barrier_normal(geo: BoxGeometry, mode):
     vw = np.where(on_segment, seg_w, box_w)
     length = np.hypot(vu, vw)
     length = length + (length == 0.0)  # on the set itself: v = 0, keep it finite
-    return np.stack([vu / length, vw / length])
+    return stack_pair(vu / length, vw / length)
 
 
 def repulsion(B, geo: BoxGeometry, mode, frame, limit: float, tangential_gain: float, nbatch: int):
@@ -184,7 +184,7 @@ def repulsion(B, geo: BoxGeometry, mode, frame, limit: float, tangential_gain: f
     lu = magnitude * (n[0] + tangential_gain * tu)  # box frame
     lw = magnitude * (n[1] + tangential_gain * tw)
     cos, sin = frame[0], frame[1]
-    world = np.stack([cos * lu - sin * lw, sin * lu + cos * lw])
+    world = stack_pair(cos * lu - sin * lw, sin * lu + cos * lw)
     return sum_items(world, nbatch)
 
 

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from companion.control.delay import speed_for_distance
 from companion.control.layout import sum_items
 
 
@@ -187,8 +188,6 @@ def braking_factor(v, to_hazard, gap, mask, delay_s, decel: float, nbatch: int,
     """
     if to_hazard.shape[1] == 0:
         return np.ones(v.shape[1:])
-    from companion.control.delay import speed_for_distance
-
     dist = np.hypot(to_hazard[0], to_hazard[1])
     n = to_hazard / np.where(dist > 0.0, dist, 1.0)
     own = n[0] * v[0][None] + n[1] * v[1][None]  # own speed toward each hazard (K, *b)
