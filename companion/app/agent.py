@@ -789,20 +789,20 @@ class Agent:
         # compensation, formation and safety use the neighbour's own prediction instead (moved
         # on by the law over the message's age); without it, the position carried to now.
         sampled = [p.sampled_position if p.sampled_position is not None else p.position for p in peers]
-        nb = self._NeighbourObs(
-            positions=np.asarray(sampled if compensated else [p.position for p in peers],
-                                 dtype=float).reshape(-1, 2),
-            signal=np.asarray([p.signal for p in peers], dtype=float),
-            slots=np.asarray([p.slot for p in peers], dtype=int),
-        )
+        positions = np.asarray(sampled if compensated else [p.position for p in peers],
+                               dtype=float).reshape(-1, 2)
+        signal = np.asarray([p.signal for p in peers], dtype=float)
+        slots = np.asarray([p.slot for p in peers], dtype=int)
         if compensated and peers:
             nb = self._NeighbourObs(
-                positions=nb.positions, signal=nb.signal, slots=nb.slots,
+                positions=positions, signal=signal, slots=slots,
                 predicted=np.asarray([p.predicted if p.predicted is not None else s
                                       for p, s in zip(peers, sampled)], dtype=float).reshape(-1, 2),
                 v_cmd=np.asarray([p.v_cmd if p.v_cmd is not None else (0.0, 0.0) for p in peers],
                                  dtype=float).reshape(-1, 2),
                 age_s=np.asarray([p.age_s for p in peers], dtype=float))
+        else:
+            nb = self._NeighbourObs(positions=positions, signal=signal, slots=slots)
         vel = view.pose.velocity if view.pose.velocity is not None else self.flight.telemetry.velocity
         measured = None if vel is None else np.asarray(vel, dtype=float)[:2]
         return self.controller.command(self._mission_time(view.now), p2, J, nb, obs_pos, obs_ids,
