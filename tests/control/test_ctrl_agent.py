@@ -210,3 +210,35 @@ def test_bad_goal_extra_velocity_and_duplicate_obstacle_ids_are_refused():
         ctrl.step(0.0, pos[0], float(signal(pos[0])), obs_for(pos, 0), u_extra=[math.nan, 0.0])
     with pytest.raises(ValueError, match="distinct"):
         ctrl.step(0.0, pos[0], float(signal(pos[0])), obs_for(pos, 0), OBS[:2], [5, 5])
+
+
+def test_command_then_finish_after_the_send_is_step_then_the_sent_command():
+    """Flight sends the law's velocity between ``command`` and ``finish`` and tells ``finish``
+    when a zero went out instead (a hold, a refused setpoint). That must fly the same numbers
+    as ``step`` followed by ``record_command`` of what was sent: the delay compensation
+    predicts from the same command history either way, bit for bit."""
+    from companion.control.delay import CompensationParams
+
+    p = ControlParams(algorithm=2, compensation=CompensationParams(enabled=True),
+                      safety=SafetyParams(version=2))
+    rng = np.random.default_rng(4)
+    split, joined = AgentController(p, OFF, 0), AgentController(p, OFF, 0)
+    pos = OFF + np.array([1.5, 0.0])
+    v_meas = np.zeros(2)
+    for k in range(80):
+        t = 0.05 * k
+        args = (t, pos[0], float(signal(pos[0])), obs_for(pos, 0), OBS, np.arange(3))
+        held = k % 7 == 3  # this tick's command did not go out: a zero did
+        v = split.command(*args, measured_velocity=v_meas)
+        a = split.finish(np.zeros(2) if held else None)
+        b = joined.step(*args, measured_velocity=v_meas)
+        if held:
+            joined.record_command(t, np.zeros(2))
+        assert np.array_equal(v, b.velocity) and np.array_equal(a.velocity, b.velocity), k
+        assert a.predicted is not None and np.array_equal(a.predicted, b.predicted), k
+        assert a.modes == b.modes and a.delay_s == b.delay_s, k
+        sent = np.zeros(2) if held else a.velocity
+        v_meas = 0.8 * v_meas + 0.2 * sent + rng.normal(0.0, 0.01, 2)
+        pos = pos + 0.05 * sent
+    with pytest.raises(RuntimeError, match="without command"):
+        split.finish()

@@ -68,3 +68,13 @@ def test_convergence_radius_eq14():
     # test 1: 2 * 1.8 * sqrt(6) * 1 / (5 * 6)
     assert convergence_radius(1.8, 5.0, 6, 6.0) == pytest.approx(2 * 1.8 * math.sqrt(6) / 30)
     assert convergence_radius(1.8, 5.0, 6, 0.0) == math.inf
+
+
+def test_stack_pair_is_np_stack_of_two_rows():
+    from companion.control.layout import stack_pair
+
+    a = np.arange(6.0).reshape(2, 3)
+    for b in (-a, a > 2.0):
+        got = stack_pair(a > 1.0, b) if b.dtype == bool else stack_pair(a, b)
+        want = np.stack([a > 1.0, b]) if b.dtype == bool else np.stack([a, b])
+        assert got.dtype == want.dtype and np.array_equal(got, want)
