@@ -33,7 +33,9 @@ CENTRE = np.array([2.0, 0.0])
 OBSTACLES_3 = np.array([[3.3, 0.0], [2.9, 1.0], [2.8, -1.1]])
 SWARM_SIZES = (3, 6, 12, 24, 48)
 TARGET_MEDIAN_US = 50.0
-TARGET_COMPENSATED_MEDIAN_US = 150.0  # the predictor and the dead-time estimator on top
+# the law that flies must leave most of the pose -> setpoint budget (bench/flight.py: 2 ms) to
+# the pose's receipt and the send: a quarter of it
+TARGET_COMPENSATED_MEDIAN_US = 500.0
 
 TARGETS = [
     Target("control tick, 6 agents, 3 obstacles, algorithm 1 (CPU time per call)",
