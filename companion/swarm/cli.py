@@ -5,8 +5,9 @@ its own MAVSDK connection and Zenoh session), waits until every agent is airborn
 the mesh, sends start, shows a live table, stops when the target is located or at the timeout,
 lands everyone, then prints the simulator's summary for the observed trajectories.
 
-Exit codes: 0 located with no collision; 1 not located, a collision, or the swarm could not be
-brought up; 2 a scenario it cannot use (the message names file, key and problem).
+Exit codes: 0 located with no collision (with an obstacle, or of two agents); 1 not located, a
+collision, or the swarm could not be brought up; 2 a scenario it cannot use (the message names
+file, key and problem).
 """
 
 from __future__ import annotations
@@ -77,10 +78,21 @@ def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
     sc = result.scenario
     m = result.metrics
     verdict = "LOCATED" if result.located else "NOT LOCATED"
+    if result.located and result.notes.get("located_by") == "centroid settled":
+        verdict += " (centroid settled; agents hover about their places)"
     if result.collision:
         verdict += ", COLLISION"
+    if result.agent_collision:
+        verdict += ", AGENT COLLISION"
     on_px4 = f" ({len(result.px4)} on PX4 SITL)" if result.px4 else ""
-    print(f"{sc.name}: {sc.agents.count} SITL agents{on_px4}, algorithm {sc.algorithm}: {verdict}")
+    dropped = summary["swarm"].get("dropped_out") or []
+    counted = ""
+    if dropped:  # the verdict is the others': say who they are and who is not in it
+        k = sc.agents.count - len(dropped)
+        counted = f", judged on the {k} that flew to the end ({', '.join(map(str, summary['swarm']['counted']))})"
+    print(f"{sc.name}: {sc.agents.count} SITL agents{on_px4}, algorithm {sc.algorithm}: {verdict}{counted}")
+    for d in dropped:
+        print(f"  dropped out: agent {d['agent']}: {d['why']}")
     if result.wall_start_to_located_s is not None:
         print(f"  time to locate: {result.wall_start_to_located_s:.1f} s after start "
               f"({result.wall_launch_to_located_s:.1f} s after launch)")
@@ -88,6 +100,19 @@ def print_human(result: SwarmResult, summary: dict[str, Any]) -> None:
           f"residual speed {m.residual_speed_mps:.3f} m/s")
     print(f"  min obstacle distance {m.min_obstacle_distance_m:.3f} m, "
           f"min agent separation {m.min_agent_separation_m:.3f} m")
+    pair = result.notes.get("closest_pair")
+    if pair:
+        print(f"  closest pair: agents {pair['agents'][0]} and {pair['agents'][1]}, "
+              f"{pair['separation_m']:.3f} m apart at t={pair['t_s']:.1f} s "
+              f"({pair['phases'][0] or '-'} / {pair['phases'][1] or '-'})")
+    truth = result.notes.get("px4_truth")
+    if truth:
+        def metres(v):
+            return "-" if v is None else f"{v:.3f} m"
+        print(f"  PX4 ground truth (agents {', '.join(map(str, truth['agents']))}): min obstacle distance "
+              f"{metres(truth['min_obstacle_distance_m'])}, min agent separation "
+              f"{metres(truth['min_agent_separation_m'])}"
+              f"{', COLLISION' if truth['collision'] or truth['agent_collision'] else ''}")
     for v in result.px4:
         print(f"  agent {v['agent']}: PX4 instance {v['instance']} (pid {v['pid']}, "
               f"exit {v['exit_code']}), log {v['log']}")
@@ -183,18 +208,36 @@ def run_swarm(opts: SwarmOptions, sup: ProcessSupervisor | None = None,
         loop = asyncio.get_running_loop()
         task = asyncio.current_task()
         assert task is not None
+        interrupts = 0
+
+        def on_interrupt() -> None:
+            # The first Ctrl-C ends the flight: every agent lands, then everything stops. The
+            # second ends every process at once. Installed here, not left to the disposition
+            # this process inherited: a parent that ignores SIGINT (a shell's background job)
+            # must not make Ctrl-C, or `kill -INT`, do nothing.
+            nonlocal interrupts
+            interrupts += 1
+            if interrupts == 1:
+                task.cancel()
+            else:
+                sup.kill_all_now()
+
         # SIGTERM to the launcher: land and clean up like Ctrl-C does.
-        try:
-            loop.add_signal_handler(signal.SIGTERM, task.cancel)
-        except (NotImplementedError, RuntimeError):  # not the main thread
-            pass
+        handled = []
+        for sig, handler in ((signal.SIGTERM, task.cancel), (signal.SIGINT, on_interrupt)):
+            try:
+                loop.add_signal_handler(sig, handler)
+                handled.append(sig)
+            except (NotImplementedError, RuntimeError):  # not the main thread
+                pass
         try:
             return await launcher.run()
         finally:
-            try:
-                loop.remove_signal_handler(signal.SIGTERM)
-            except (NotImplementedError, RuntimeError):
-                pass
+            for sig in handled:
+                try:
+                    loop.remove_signal_handler(sig)
+                except (NotImplementedError, RuntimeError):
+                    pass
 
     try:
         return asyncio.run(main())
