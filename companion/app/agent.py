@@ -161,7 +161,9 @@ class Sensing:
         self._radii = np.asarray([o.radius for o in self.scenario.obstacles], dtype=float)
 
     def J(self, p2: np.ndarray) -> float:
-        return float(np.asarray(self._signal.value(np.asarray(p2, dtype=float).reshape(1, 2))).reshape(-1)[0])
+        """J at one position (2,) [m, world]: the signal's own equation on the point itself
+        (its (N, 2) form reshapes and copies for the batch the simulator passes)."""
+        return float(self._signal.value_xy(np.asarray(p2, dtype=float)))
 
     def obstacles_near(self, p2: np.ndarray, extra: list[tuple[int, np.ndarray]] = ()) -> tuple[np.ndarray, np.ndarray]:
         pos = self._obstacles
@@ -752,24 +754,30 @@ class Agent:
         elif view.pose is None:
             f.hold_velocity()
         else:
-            result.cmd = self._run_law(view)
+            # The setpoint goes out as soon as the law has its velocity; what the next tick
+            # needs from this one (the controller's memory, the record, our state on the mesh)
+            # is stored after it.
+            v = self._run_law(view)
             sent = False
-            if decision.action is Action.FLY:
-                result.v_cmd = np.asarray(result.cmd.velocity, dtype=float)
-                sent = f.set_velocity_world(result.v_cmd)
-                if sent:
-                    result.setpoint_t = time.monotonic()   # MAVSDK has it: pose -> setpoint ends here
-            else:
-                f.hold_velocity()
-            if not sent:  # the law's velocity did not go out: predict from the zero that did
-                result.v_cmd = np.zeros(2)
-                self.controller.record_command(self._mission_time(view.now), result.v_cmd)
+            try:
+                if decision.action is Action.FLY:
+                    sent = f.set_velocity_world(v)
+                    if sent:
+                        result.setpoint_t = time.monotonic()   # MAVSDK has it: pose -> setpoint ends here
+                else:
+                    f.hold_velocity()
+            finally:
+                # the law's velocity did not go out: the delay compensation predicts from the
+                # zero that did
+                result.v_cmd = np.array(v, dtype=float) if sent else np.zeros(2)
+                result.cmd = self.controller.finish(None if sent else result.v_cmd)
             self._journal_events(view.pose.position[:2], view.peers)
         return result
 
-    def _run_law(self, view: TickView):
-        """The control core on this tick's pose and neighbours: the agent's one call of
-        ``AgentController.step`` (the same code the simulator runs). ``view`` carries what a
+    def _run_law(self, view: TickView) -> np.ndarray:
+        """The control core's velocity on this tick's pose and neighbours: the agent's one call
+        of ``AgentController.command`` (the same code the simulator runs; ``finish`` follows
+        once the setpoint is out). ``view`` carries what a
         delay-aware law needs besides: the pose's age, each neighbour's age, velocity,
         commanded velocity and prediction (companion.app.ports.Peer)."""
         p2 = view.pose.position[:2]
@@ -781,24 +789,24 @@ class Agent:
         # compensation, formation and safety use the neighbour's own prediction instead (moved
         # on by the law over the message's age); without it, the position carried to now.
         sampled = [p.sampled_position if p.sampled_position is not None else p.position for p in peers]
-        nb = self._NeighbourObs(
-            positions=np.asarray(sampled if compensated else [p.position for p in peers],
-                                 dtype=float).reshape(-1, 2),
-            signal=np.asarray([p.signal for p in peers], dtype=float),
-            slots=np.asarray([p.slot for p in peers], dtype=int),
-        )
+        positions = np.asarray(sampled if compensated else [p.position for p in peers],
+                               dtype=float).reshape(-1, 2)
+        signal = np.asarray([p.signal for p in peers], dtype=float)
+        slots = np.asarray([p.slot for p in peers], dtype=int)
         if compensated and peers:
             nb = self._NeighbourObs(
-                positions=nb.positions, signal=nb.signal, slots=nb.slots,
+                positions=positions, signal=signal, slots=slots,
                 predicted=np.asarray([p.predicted if p.predicted is not None else s
                                       for p, s in zip(peers, sampled)], dtype=float).reshape(-1, 2),
                 v_cmd=np.asarray([p.v_cmd if p.v_cmd is not None else (0.0, 0.0) for p in peers],
                                  dtype=float).reshape(-1, 2),
                 age_s=np.asarray([p.age_s for p in peers], dtype=float))
+        else:
+            nb = self._NeighbourObs(positions=positions, signal=signal, slots=slots)
         vel = view.pose.velocity if view.pose.velocity is not None else self.flight.telemetry.velocity
         measured = None if vel is None else np.asarray(vel, dtype=float)[:2]
-        return self.controller.step(self._mission_time(view.now), p2, J, nb, obs_pos, obs_ids,
-                                    measured_velocity=measured if view.pose_fresh else None)
+        return self.controller.command(self._mission_time(view.now), p2, J, nb, obs_pos, obs_ids,
+                                       measured_velocity=measured if view.pose_fresh else None)
 
     def _mission_time(self, now: float) -> float:
         return now - (self.mission_t0 or now)
