@@ -21,12 +21,14 @@ from companion import frames
 if TYPE_CHECKING:  # pragma: no cover
     from .vehicle import Vehicle
 
-__all__ = ["GeoRef", "TelemetryScheduler", "DEFAULT_RATES_HZ", "PX4_STREAM_RATES_HZ", "PX4_VERSION"]
+__all__ = ["GeoRef", "TelemetryScheduler", "DEFAULT_RATES_HZ", "PX4_STREAM_RATES_HZ", "PX4_VERSION", "vehicle_phase"]
 
 M = mavlink2
 EARTH_RADIUS_M = 6_371_000.0
 PX4_VERSION = (1, 16, 0)
 FAST_STREAM_S = 0.1   # default streams faster than this thin out when the world is busy
+PHASE_SPREAD_S = 0.1  # vehicles' first samples are spread over at most this much (see TelemetryScheduler)
+GOLDEN_FRACTION = 0.6180339887498949
 
 
 @dataclass(frozen=True)
@@ -282,10 +284,27 @@ _BUILDERS: dict[int, Callable] = {
 }
 
 
-class TelemetryScheduler:
-    """Per-vehicle stream intervals and due times (world clock, seconds)."""
+def vehicle_phase(index: int) -> float:
+    """Telemetry phase of vehicle ``index`` (0-based): the fractional part of index times the
+    golden ratio, which keeps any number of consecutive vehicles nearly evenly spread over
+    [0, 1), vehicle 0 at 0 (a lone vehicle streams exactly as before)."""
+    return (index * GOLDEN_FRACTION) % 1.0
 
-    def __init__(self, now: float, px4_streams: bool = False) -> None:
+
+class TelemetryScheduler:
+    """Per-vehicle stream intervals and due times (world clock, seconds).
+
+    ``phase`` (0 <= phase < 1) shifts this vehicle's first sample of each stream by that
+    fraction of its interval (of ``PHASE_SPREAD_S`` at most, so that no stream starts
+    noticeably late): vehicles of one world that all started at once would otherwise send
+    every stream on the same physics tick, and the tick on which the slow streams fall due
+    together would be several times longer than the others, delaying every command that
+    waits behind it. :func:`vehicle_phase` gives well-spread phases for any number of them.
+    """
+
+    def __init__(self, now: float, px4_streams: bool = False, phase: float = 0.0) -> None:
+        if not (0.0 <= phase < 1.0):
+            raise ValueError(f"telemetry phase {phase!r} is not in [0, 1)")
         self._interval: dict[int, float | None] = {}
         self._due: dict[int, float] = {}
         self._once: set[int] = set()
@@ -295,7 +314,7 @@ class TelemetryScheduler:
         for msg_id in _BUILDERS:
             hz = self._defaults.get(msg_id, 0.0)
             self._interval[msg_id] = 1.0 / hz if hz > 0 else None
-            self._due[msg_id] = now
+            self._due[msg_id] = now + phase * min(1.0 / hz, PHASE_SPREAD_S) if hz > 0 else now
 
     @staticmethod
     def knows(msg_id: int) -> bool:

@@ -29,7 +29,7 @@ from .estimator import EstimatorError
 from .params import ParamTable, decode_value, encode_value
 from .profile import PX4_OFFBOARD_LAG_S, AutopilotProfile
 from .px4 import ModeNotFlown, NavState, base_mode, custom_mode, nav_state_from_custom
-from .telemetry import GeoRef, TelemetryScheduler
+from .telemetry import GeoRef, TelemetryScheduler, vehicle_phase
 
 __all__ = ["Vehicle", "VehicleConfig", "OffboardSetpoint"]
 
@@ -132,7 +132,8 @@ class Vehicle:
         self.home = self.estimated_position(now)
         self.home_set = True
         self.last_heartbeat_sent = -math.inf
-        self.telemetry = TelemetryScheduler(now, px4_streams=self.profile.streams == "px4")
+        self.telemetry = TelemetryScheduler(now, px4_streams=self.profile.streams == "px4",
+                                            phase=vehicle_phase(config.index))
         self.stats = {"commands": 0, "acks": 0, "setpoints": 0, "setpoints_ignored": 0}
 
     # ------------------------------------------------------------------ estimator

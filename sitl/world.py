@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import json
+import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -36,6 +37,8 @@ AIRBORNE_Z_M = 0.3         # truth height above which a vehicle counts as flying
 BUSY_BUDGET = 0.5          # share of the wall clock the world may use before streams thin out
 MAX_RATE_SCALE = 4.0       # unrequested streams slow down at most this much
 RATE_ADAPT_S = 2.0         # time constant of that adaptation [s]
+SOCKET_BUFFER_BYTES = 4 * 1024 * 1024   # asked for each vehicle socket, both ways (the kernel may cap it)
+DRAIN_LIMIT = 1024         # datagrams read from one socket per wake-up before telemetry
 
 
 @dataclass(frozen=True)
@@ -75,6 +78,7 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         self.targets = targets
         self.peers: dict[tuple[str, int], float] = {}
         self.transport: asyncio.DatagramTransport | None = None
+        self.sock: socket.socket | None = None   # the transport's socket, read directly by drain()
         self.mav = mavlink2.MAVLink(_Writer(self), srcSystem=index + 1, srcComponent=1)
         self.mav.robust_parsing = True
         self.rx = mavlink2.MAVLink(None)
@@ -149,6 +153,26 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         else:
             self._deliver(data, addr)
 
+    def drain(self) -> int:
+        """Handle every datagram waiting in the socket now; returns how many.
+
+        The event loop's datagram transport reads one datagram per socket per loop
+        iteration, and the world's physics wake-up (telemetry for every vehicle) runs as one
+        callback: a command that arrived just before a wake-up would wait behind all of it.
+        The world drains every socket first, so commands are handled and acknowledged
+        before the telemetry of that wake-up is built."""
+        n = 0
+        while n < DRAIN_LIMIT and self.sock is not None and self.transport is not None:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break   # ICMP errors surface here on some systems; nothing to handle
+            n += 1
+            self.datagram_received(data, addr)
+        return n
+
     def error_received(self, exc) -> None:
         pass  # ICMP port unreachable while no client listens yet
 
@@ -220,7 +244,8 @@ class World:
                 targets.append(("127.0.0.1", self.options.gcs_port))
             ep = MavlinkEndpoint(self, cfg.index, tuple(targets))
             local = self.options.bind_port_base + cfg.index if self.options.bind_port_base else 0
-            await self.loop.create_datagram_endpoint(lambda ep=ep: ep, local_addr=("127.0.0.1", local))
+            ep.sock = _vehicle_socket(local)
+            await self.loop.create_datagram_endpoint(lambda ep=ep: ep, sock=ep.sock)
             self.endpoints.append(ep)
             vehicle = Vehicle(cfg, now, ep.mav.send)
             if cfg.autopilot.acks_to_sender:
@@ -269,6 +294,8 @@ class World:
         sim_t = time.monotonic()
         prev_wake = sim_t
         while True:
+            for ep in self.endpoints:      # commands first: see MavlinkEndpoint.drain
+                ep.drain()
             now = time.monotonic()
             if now - sim_t > MAX_CATCH_UP_S:
                 self.overruns += 1
@@ -456,6 +483,7 @@ class World:
             if ep.transport:
                 ep.transport.close()
                 ep.transport = None
+            ep.sock = None
         elif kind == "restore":
             self._clear(i, "all")
             return
@@ -479,6 +507,25 @@ class World:
             f.mocap = None
         for key in [k for k in self._timers if k[0] == i and (kind == "all" or k[1] == kind)]:
             self._timers.pop(key).cancel()
+
+
+def _vehicle_socket(local_port: int) -> socket.socket:
+    """A vehicle's UDP socket on 127.0.0.1:local_port (0: any), non-blocking, with large
+    buffers: a stub descheduled on a busy machine keeps the commands that arrive meanwhile
+    instead of the kernel dropping them, and a telemetry burst never fills the send side."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER_BYTES)
+            except OSError:
+                pass   # the kernel's default then; not a reason to refuse to start
+        sock.bind(("127.0.0.1", local_port))
+        sock.setblocking(False)
+    except OSError:
+        sock.close()
+        raise
+    return sock
 
 
 class _ControlProtocol(asyncio.DatagramProtocol):
