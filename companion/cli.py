@@ -16,6 +16,8 @@ import sys
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("companion.sim.cli", "simulate a scenario offline (Monte Carlo, metrics, plots)"),
+    "sweep": ("companion.sim.sweep", "run a scenario over a grid of parameter values (one Monte "
+                                     "Carlo run per point)"),
     "run": ("companion.app.cli", "run the flight agent of one drone"),
     "swarm": ("companion.swarm.cli", "fly a virtual swarm: SITL world + one agent process per drone"),
     "mission": ("companion.mesh.mission_cli", "send start / stop / land to a running swarm"),
