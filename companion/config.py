@@ -25,6 +25,10 @@ origin (where its EKF started), and the agent places it in the world by that ori
 from this one (companion.geo); a local NED is never taken to be the world as it
 stands. The SITL stub's world origin is its georeference (sitl.telemetry.GeoRef). With
 ``pose.source: mocap`` the mocap frame is the world, and ``pose.origin`` is checked but unused.
+
+``flight.hold_lead_m`` (0 switches it off): how far the horizontal track that
+goes out beside each velocity setpoint may lead the vehicle (companion.flight.setpoint); it is
+what holds a PX4 vehicle still on an estimate whose velocity is off.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ from typing import Any, Literal
 import yaml
 
 from companion.errors import ConfigError
+from companion.flight.setpoint import HOLD_LEAD_M
 from companion.geo import LatLon
 from companion.limits import LIMITS, YamlTooBig, load_yaml, read_text, short
 
@@ -141,6 +146,7 @@ class DroneConfig:
     start: StartSettings
     records_dir: Path | None          # None: no flight record
     mission_timeout_s: float | None = None  # land after this long in offboard (None: never)
+    hold_lead_m: float = HOLD_LEAD_M        # the horizontal track's longest lead [m] (0: velocity only)
     world_origin: LatLon | None = None     # pose.origin (required with pose.source autopilot)
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -417,6 +423,7 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
     if latency is not None:
         latency = flight.number("latency_s", None, lo=0.0, hi=10.0)
     mission_timeout = flight.number("mission_timeout_s", None, positive=True, hi=_MAX_WAIT_S)
+    hold_lead_m = flight.number("hold_lead_m", HOLD_LEAD_M, lo=0.0, hi=2.0)
     flight.finish()
 
     control = root.section("control")
@@ -470,7 +477,7 @@ def parse_drone_config(data: dict[str, Any], file: str = "<string>") -> DroneCon
         system_id=system_id, pose_source=source, mocap=mocap,
         obstacles_from_mocap=obstacles_from_mocap, mesh=mesh, altitude_m=altitude,
         rate_hz=rate_hz, latency_s=latency, failsafe=fs, start=start, records_dir=records_dir,
-        mission_timeout_s=mission_timeout, world_origin=world_origin,
+        mission_timeout_s=mission_timeout, world_origin=world_origin, hold_lead_m=hold_lead_m,
     )
     return cfg
 

@@ -20,7 +20,8 @@ async def run_agent(cfg: DroneConfig, scenario) -> int:
     # With the autopilot's own position, its local NED is placed in the world by its EKF
     # origin; with mocap, PX4 fuses the mocap frame, so its local NED is the world already.
     world_origin = cfg.world_origin if cfg.pose_source == "autopilot" else None
-    flight = MavsdkFlight(cfg.autopilot_url, cfg.system_id, rate_hz=cfg.rate_hz, world_origin=world_origin)
+    flight = MavsdkFlight(cfg.autopilot_url, cfg.system_id, rate_hz=cfg.rate_hz, world_origin=world_origin,
+                          hold_lead_m=cfg.hold_lead_m)
     if cfg.pose_source == "mocap":
         from companion.app.pose import MocapPose
 

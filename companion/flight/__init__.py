@@ -4,7 +4,7 @@
   velocity, hold, land, disarm, telemetry, vision forwarding) and why a second thread may stop it.
 - :mod:`companion.flight.gate`: :class:`SetpointGate`, the locked door all setpoints pass.
 - :mod:`companion.flight.setpoint`: what one setpoint says (horizontal velocity at the altitude
-  target) and home's local height.
+  target, on the track the commanded velocity has flown) and home's local height.
 The world frame the edge reports in comes from the vehicle's EKF origin placed in the swarm's
 world frame by :mod:`companion.geo` (PX4's azimuthal equidistant projection).
 """

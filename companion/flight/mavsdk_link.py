@@ -52,7 +52,7 @@ import numpy as np
 from companion import frames
 from companion import geo
 from companion.flight.gate import NonFiniteVelocity, SetpointGate
-from companion.flight.setpoint import HomeDown, HorizontalHold, altitude_target_down, compose
+from companion.flight.setpoint import HOLD_LEAD_M, HomeDown, HorizontalHold, altitude_target_down, compose
 
 log = logging.getLogger("companion.flight")
 
@@ -61,10 +61,6 @@ LAND_ATTEMPTS = 4   # land commands before giving up (each is MAVSDK's own retri
 # reports TIMEOUT). MAVSDK's own default suits an idle bench; on a busy machine or a radio link
 # an ACK that takes longer than that is late, not lost, and ground stations wait about this long.
 COMMAND_TIMEOUT_S = 1.0
-# How far the horizontal track may lead the vehicle [m]: PX4's position gain (MPC_XY_P) times it
-# bounds the correction, small beside the law's speeds but enough to hold against the
-# estimate's velocity bias.
-HOLD_LEAD_M = 0.25
 MODE_SHOWN_WITHIN_S = 2.0   # a mode change shows in the heartbeat (1 Hz) within this [s]
 ORIGIN_REQUEST_TIMEOUT_S = 2.0   # one GPS_GLOBAL_ORIGIN request; asked again until connect's deadline
 TAKEOFF_REACHED = 0.9       # takeoff is reached at this fraction of the altitude above home

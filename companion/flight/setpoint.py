@@ -79,6 +79,12 @@ def compose(north_m_s: float, east_m_s: float, down_m_s: float, down_target_m: f
                             north_m, east_m)
 
 
+# How far the horizontal track may lead the vehicle by default [m] (the drone config's
+# flight.hold_lead_m): PX4's position gain (MPC_XY_P) times it bounds the correction, small
+# beside the law's speeds but enough to hold against the estimate's velocity error.
+HOLD_LEAD_M = 0.25
+
+
 class HorizontalHold:
     """Where the commanded horizontal velocities have taken the vehicle [m, local NED]: each
     command integrated over the time it was in force, kept within ``max_lead_m`` of the

@@ -67,6 +67,14 @@ def test_shipped_lab_swarm_is_the_thesis_one():
     assert [c.world_origin for c in lab[2:]] == [LatLon(47.397742, 8.545594)] * 2
 
 
+def test_the_horizontal_track_lead_defaults_to_the_flight_edges_and_can_be_switched_off(tmp_path):
+    from companion.flight.setpoint import HOLD_LEAD_M
+
+    assert load_drone_config(write(tmp_path, GOOD)).hold_lead_m == HOLD_LEAD_M > 0
+    off = GOOD.replace("altitude_m: 1.0", "altitude_m: 1.0, hold_lead_m: 0")
+    assert off != GOOD and load_drone_config(write(tmp_path, off)).hold_lead_m == 0.0
+
+
 def test_world_origin_is_read_and_optional_beside_mocap(tmp_path):
     cfg = load_drone_config(write(tmp_path, GOOD))
     assert cfg.world_origin == LatLon(47.397742, 8.545594)
@@ -89,6 +97,7 @@ BAD = [
     ("lon_deg: 8.545594}", "lon_deg: 8.545594, alt_m: 3}", "pose.origin.alt_m", "unknown key"),
     ("altitude_m: 1.0", "altitude_m: .nan", "flight.altitude_m", "finite"),
     ("altitude_m: 1.0", "altitude_m: 500", "flight.altitude_m", "[0.2, 100.0]"),
+    ("altitude_m: 1.0", "altitude_m: 1.0, hold_lead_m: -0.1", "flight.hold_lead_m", "[0.0, 2.0]"),
     ('listen: ["tcp/127.0.0.1:7447"]', 'listen: ["127.0.0.1:7447"]', "mesh.listen[0]", "tcp/127.0.0.1"),
     ("members: [1, 2]", "members: [2, 3]", "swarm.members", "own agent.id"),
     ("flight: {altitude_m: 1.0}", "flight: {altitude_m: 1.0, altitud: 2}", "flight.altitud", "unknown key"),
