@@ -76,6 +76,8 @@ def parse_spec(key: str, spec: str, file: str) -> tuple:
     import numpy as np
     import yaml
 
+    from companion.limits import YamlTooBig, load_yaml
+
     p = _declaration(key, file)
     spec = spec.strip()
     if not spec:
@@ -110,8 +112,8 @@ def parse_spec(key: str, spec: str, file: str) -> tuple:
             if not item:
                 raise ConfigError(file, key, f"empty value in the list {spec!r}")
             try:
-                raw.append(yaml.safe_load(item))
-            except yaml.YAMLError:
+                raw.append(load_yaml(item))  # the bounded loader, as every file's
+            except (yaml.YAMLError, YamlTooBig):
                 raise ConfigError(file, key, f"cannot read value {item!r}") from None
     values = tuple(_checked(p, v, key, file) for v in raw)
     if len(set(map(repr, values))) != len(values):
