@@ -63,7 +63,11 @@ def test_tap_relays_times_and_drops_setpoints():
                                             source_component=190)
         try:
             assert client.wait_heartbeat(timeout=10) is not None       # relayed to the client
-            assert tap.since(0, "HEARTBEAT") and tap.gcs_heard           # and recorded, both links
+            # and recorded, both links: the GCS link's first message may come a beat later
+            deadline = time.monotonic() + 10.0
+            while not tap.gcs_heard and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert tap.since(0, "HEARTBEAT") and tap.gcs_heard
             def setpoint():
                 client.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x9C7,
                                                               0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
